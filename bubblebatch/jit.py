@@ -23,14 +23,18 @@ _OPTIONS = dict(cache=True, fastmath=False, nogil=True, error_model="numpy")
 PARALLEL_MIN_ITEMS = 20_000
 
 
-def kernel(fn=None, *, parallel: bool | str = False):
+def kernel(fn=None, *, parallel: bool | str = False, inline: bool = False):
     """Compile ``fn`` with the package's options.
 
     ``parallel=True`` for ``prange`` drivers; ``parallel="auto"`` compiles a serial and a parallel build
     and picks by the size of the first argument (both give the same bits: each row is gathered alone).
+    ``inline=True`` inlines a serial helper into its callers in Numba's IR, so that a call with a
+    constant argument compiles to code specialised for that constant.
     """
 
     def wrap(f):
+        if inline:
+            return numba.njit(inline="always", **_OPTIONS)(f)
         if parallel != "auto":
             return numba.njit(parallel=bool(parallel), **_OPTIONS)(f)
         serial = numba.njit(parallel=False, **_OPTIONS)(f)

@@ -18,11 +18,19 @@ ceil((nx, ny, nz) / TILE)), so that the cost follows the water. Samples outside 
 their old values. BFECC's intermediate fields are computed on the mask dilated by two and one tiles,
 so the result on active tiles is the whole-grid result whenever |u| dt is at most TILE cells.
 
+Within the tiles a ``Band`` of the signed distance φ narrows the work further to the samples the
+substep needs: φ only near its zero crossing (redistancing rebuilds the rest), the velocity only in
+the water and the air just beside it (the next extrapolation rebuilds the rest). The traces run in
+the sample grid's index space; the first of the two velocity reads is at the sample itself, where
+the trilinear weights are 0 or 1/2.
+
 A MAC face component is tiled by the cells on its low side: u faces i = 8t .. 8t+7 belong to tile t
 along x, and the last tile also owns the boundary faces i = nx.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numba import prange
@@ -30,7 +38,9 @@ from scipy import ndimage
 
 from bubblebatch.jit import kernel
 
-from .sampling import CELL_OFFSET, U_OFFSET, V_OFFSET, W_OFFSET, trilerp, trilerp_minmax, velocity_at
+from .sampling import (
+    CELL, U_FACE, V_FACE, W_FACE, trilerp, trilerp_minmax, velocity_at_index, velocity_at_sample,
+)  # fmt: skip
 
 TILE = 8
 SCHEMES = ("sl", "bfecc")
@@ -41,82 +51,223 @@ SCHEMES = ("sl", "bfecc")
 # ---------------------------------------------------------------------------------------------------
 
 
-@kernel
-def backtrace(u, v, w, ox, oy, oz, inv_dx, dt, x, y, z):
-    """Midpoint-rule (RK2) trace from world point (x, y, z) back over dt through the MAC velocity."""
-    a, b, c = velocity_at(u, v, w, ox, oy, oz, inv_dx, x, y, z)
-    xm = x - 0.5 * dt * a
-    ym = y - 0.5 * dt * b
-    zm = z - 0.5 * dt * c
-    a, b, c = velocity_at(u, v, w, ox, oy, oz, inv_dx, xm, ym, zm)
-    return x - dt * a, y - dt * b, z - dt * c
+@kernel(inline=True)
+def backtrace_sample(u, v, w, kind, i, j, k, dt_dx):
+    """Departure point, in the sample grid's own index space, of sample (i, j, k) of grid ``kind``.
+
+    Midpoint rule (RK2): x_mid = x - dt/2 u(x), x_b = x - dt u(x_mid), with ``dt_dx`` = dt / dx. The
+    first velocity is read at the sample itself (``velocity_at_sample``); the second is trilinear.
+    """
+    a, b, c = velocity_at_sample(u, v, w, kind, i, j, k)
+    sx = 0.0 if kind == U_FACE else 0.5
+    sy = 0.0 if kind == V_FACE else 0.5
+    sz = 0.0 if kind == W_FACE else 0.5
+    a, b, c = velocity_at_index(u, v, w, i + sx - 0.5 * dt_dx * a, j + sy - 0.5 * dt_dx * b,
+                                k + sz - 0.5 * dt_dx * c)
+    return i - dt_dx * a, j - dt_dx * b, k - dt_dx * c
 
 
-@kernel
-def _tile_range(t, nt, m):
-    """Samples [lo, hi) of tile t (of nt) along an axis with m samples; the last tile takes the rest."""
-    lo = t * 8
-    hi = m if t == nt - 1 else min(lo + 8, m)
-    return lo, hi
+@kernel(inline=True)
+def needed(phi, kind, sel, limit, i, j, k):
+    """Whether sample (i, j, k) of grid ``kind`` is inside the band ``sel`` selects (see ``Band``).
+
+    sel 0: every sample; 1: a cell with |φ| < limit; 2: a face with φ < limit on one of its two cells.
+    """
+    if sel == 0:
+        return True
+    if sel == 1:
+        return abs(phi[i, j, k]) < limit
+    nx, ny, nz = phi.shape
+    lo = np.inf
+    hi = np.inf
+    if kind == U_FACE:
+        if i > 0:
+            lo = phi[i - 1, j, k]
+        if i < nx:
+            hi = phi[i, j, k]
+    elif kind == V_FACE:
+        if j > 0:
+            lo = phi[i, j - 1, k]
+        if j < ny:
+            hi = phi[i, j, k]
+    else:
+        if k > 0:
+            lo = phi[i, j, k - 1]
+        if k < nz:
+            hi = phi[i, j, k]
+    return min(lo, hi) < limit
+
+
+@kernel(inline=True)
+def _tile_of(m, nt):
+    """The tile (along one axis) that owns sample m: the tile of its low-side cell, the last tile also
+    owning the boundary face."""
+    return min(m // 8, nt - 1)
+
+
+# One row of samples (i, j, k0..k1) of each pass. Inlined into the drivers below once per sample grid
+# with ``kind`` a constant, so that each copy's loop has no branch on it and vectorises.
+
+
+@kernel(inline=True)
+def _sl_row(q, u, v, w, kind, dt_dx, i, j, k0, k1, out):
+    for k in range(k0, k1):
+        a, b, c = backtrace_sample(u, v, w, kind, i, j, k, dt_dx)
+        out[i, j, k] = trilerp(q, a, b, c)
+
+
+@kernel(inline=True)
+def _forward_row(q, u, v, w, kind, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz):
+    for k in range(k0, k1):
+        a, b, c = backtrace_sample(u, v, w, kind, i, j, k, dt_dx)
+        gx[i, j, k] = a
+        gy[i, j, k] = b
+        gz[i, j, k] = c
+        q_hat[i, j, k] = trilerp(q, a, b, c)
+
+
+@kernel(inline=True)
+def _compensate_row(q, q_hat, u, v, w, kind, dt_dx, i, j, k0, k1, q_tilde):
+    for k in range(k0, k1):
+        a, b, c = backtrace_sample(u, v, w, kind, i, j, k, -dt_dx)
+        q_tilde[i, j, k] = q[i, j, k] + 0.5 * (q[i, j, k] - trilerp(q_hat, a, b, c))
 
 
 # ---------------------------------------------------------------------------------------------------
-# prange drivers: one tile per iteration, each writing only its own samples (bits independent of the
-# thread count)
+# prange drivers over rows (i, j, k0, k1) of samples: each row is written by one iteration alone, so
+# the bits do not depend on the thread count. Samples in no row keep what the output array held.
 # ---------------------------------------------------------------------------------------------------
 
 
 @kernel(parallel=True)
-def _trace_tiles(u, v, w, ox, oy, oz, dx, dt, sx, sy, sz, shape, ntiles, tiles, gx, gy, gz):
-    """Departure points of the samples at origin + (i+sx, j+sy, k+sz) dx, in the field's index space."""
-    inv_dx = 1.0 / dx
-    for t in prange(tiles.shape[0]):
-        i0, i1 = _tile_range(tiles[t, 0], ntiles[0], shape[0])
-        j0, j1 = _tile_range(tiles[t, 1], ntiles[1], shape[1])
-        k0, k1 = _tile_range(tiles[t, 2], ntiles[2], shape[2])
-        for i in range(i0, i1):
-            x = ox + (i + sx) * dx
-            for j in range(j0, j1):
-                y = oy + (j + sy) * dx
-                for k in range(k0, k1):
-                    z = oz + (k + sz) * dx
-                    xb, yb, zb = backtrace(u, v, w, ox, oy, oz, inv_dx, dt, x, y, z)
-                    gx[i, j, k] = (xb - ox) * inv_dx - sx
-                    gy[i, j, k] = (yb - oy) * inv_dx - sy
-                    gz[i, j, k] = (zb - oz) * inv_dx - sz
+def _sl_rows(q, u, v, w, kind, dt_dx, rows, out):
+    """out = q at the departure points (the SL update; the trace is not stored)."""
+    for r in prange(rows.shape[0]):
+        i, j, k0, k1 = rows[r, 0], rows[r, 1], rows[r, 2], rows[r, 3]
+        if kind == CELL:
+            _sl_row(q, u, v, w, CELL, dt_dx, i, j, k0, k1, out)
+        elif kind == U_FACE:
+            _sl_row(q, u, v, w, U_FACE, dt_dx, i, j, k0, k1, out)
+        elif kind == V_FACE:
+            _sl_row(q, u, v, w, V_FACE, dt_dx, i, j, k0, k1, out)
+        else:
+            _sl_row(q, u, v, w, W_FACE, dt_dx, i, j, k0, k1, out)
 
 
 @kernel(parallel=True)
-def _interp_tiles(src, gx, gy, gz, shape, ntiles, tiles, out):
-    """out = src at the departure points (the SL update)."""
-    for t in prange(tiles.shape[0]):
-        i0, i1 = _tile_range(tiles[t, 0], ntiles[0], shape[0])
-        j0, j1 = _tile_range(tiles[t, 1], ntiles[1], shape[1])
-        k0, k1 = _tile_range(tiles[t, 2], ntiles[2], shape[2])
-        for i in range(i0, i1):
-            for j in range(j0, j1):
-                for k in range(k0, k1):
-                    out[i, j, k] = trilerp(src, gx[i, j, k], gy[i, j, k], gz[i, j, k])
+def _forward_rows(q, u, v, w, kind, dt_dx, rows, q_hat, gx, gy, gz):
+    """BFECC's first step q^ = A(q^n), keeping the departure points for the last step."""
+    for r in prange(rows.shape[0]):
+        i, j, k0, k1 = rows[r, 0], rows[r, 1], rows[r, 2], rows[r, 3]
+        if kind == CELL:
+            _forward_row(q, u, v, w, CELL, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+        elif kind == U_FACE:
+            _forward_row(q, u, v, w, U_FACE, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+        elif kind == V_FACE:
+            _forward_row(q, u, v, w, V_FACE, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+        else:
+            _forward_row(q, u, v, w, W_FACE, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
 
 
 @kernel(parallel=True)
-def _interp_limited_tiles(q, q_tilde, gx, gy, gz, shape, ntiles, tiles, out):
+def _compensate_rows(q, q_hat, u, v, w, kind, dt_dx, rows, q_tilde):
+    """BFECC's backward step and error compensation in one pass: q_ = A^R(q^), q~ = q^n + (q^n - q_)/2."""
+    for r in prange(rows.shape[0]):
+        i, j, k0, k1 = rows[r, 0], rows[r, 1], rows[r, 2], rows[r, 3]
+        if kind == CELL:
+            _compensate_row(q, q_hat, u, v, w, CELL, dt_dx, i, j, k0, k1, q_tilde)
+        elif kind == U_FACE:
+            _compensate_row(q, q_hat, u, v, w, U_FACE, dt_dx, i, j, k0, k1, q_tilde)
+        elif kind == V_FACE:
+            _compensate_row(q, q_hat, u, v, w, V_FACE, dt_dx, i, j, k0, k1, q_tilde)
+        else:
+            _compensate_row(q, q_hat, u, v, w, W_FACE, dt_dx, i, j, k0, k1, q_tilde)
+
+
+@kernel(parallel=True)
+def _limited_rows(q, q_tilde, gx, gy, gz, rows, out):
     """Last BFECC step, A(q~), reverting to the SL value A(q^n) outside the stencil's min/max."""
-    for t in prange(tiles.shape[0]):
-        i0, i1 = _tile_range(tiles[t, 0], ntiles[0], shape[0])
-        j0, j1 = _tile_range(tiles[t, 1], ntiles[1], shape[1])
-        k0, k1 = _tile_range(tiles[t, 2], ntiles[2], shape[2])
-        for i in range(i0, i1):
-            for j in range(j0, j1):
-                for k in range(k0, k1):
-                    a = gx[i, j, k]
-                    b = gy[i, j, k]
-                    c = gz[i, j, k]
-                    val = trilerp(q_tilde, a, b, c)
-                    lo, hi = trilerp_minmax(q, a, b, c)
-                    if val < lo or val > hi or val != val:
-                        val = trilerp(q, a, b, c)
-                    out[i, j, k] = val
+    for r in prange(rows.shape[0]):
+        i, j, k0, k1 = rows[r, 0], rows[r, 1], rows[r, 2], rows[r, 3]
+        for k in range(k0, k1):
+            a = gx[i, j, k]
+            b = gy[i, j, k]
+            c = gz[i, j, k]
+            val = trilerp(q_tilde, a, b, c)
+            lo, hi = trilerp_minmax(q, a, b, c)
+            if val < lo or val > hi or val != val:
+                val = trilerp(q, a, b, c)
+            out[i, j, k] = val
+
+
+# ---------------------------------------------------------------------------------------------------
+# Rows of a pass: the runs along k of the samples in the tile mask and the band
+# ---------------------------------------------------------------------------------------------------
+
+
+@kernel(inline=True)
+def _level(tile_masks, nt, phi, kind, sel, limits, i, j, k):
+    """The first pass (0, 1, 2, ...) whose tile mask and band hold sample (i, j, k); len(limits) if none.
+    Each pass's tiles and band contain the previous one's."""
+    ti, tj, tk = _tile_of(i, nt[0]), _tile_of(j, nt[1]), _tile_of(k, nt[2])
+    for p in range(limits.shape[0]):
+        if tile_masks[p, ti, tj, tk] and needed(phi, kind, sel, limits[p], i, j, k):
+            return p
+    return limits.shape[0]
+
+
+@kernel(parallel=True)
+def _count_runs(shape, tile_masks, nt, phi, kind, sel, limits, counts):
+    """counts[p, i]: the runs along k of pass p's samples in slab i."""
+    npass = limits.shape[0]
+    for i in prange(shape[0]):
+        for j in range(shape[1]):
+            prev = npass
+            for k in range(shape[2]):
+                lev = _level(tile_masks, nt, phi, kind, sel, limits, i, j, k)
+                for p in range(lev, prev):
+                    counts[p, i] += 1  # a run of pass p starts here
+                prev = lev
+
+
+@kernel(parallel=True)
+def _fill_runs(shape, tile_masks, nt, phi, kind, sel, limits, offsets, rows):
+    """rows[p][offsets[p, i]...]: the runs (i, j, k0, k1) of pass p in slab i, in C order."""
+    npass = limits.shape[0]
+    for i in prange(shape[0]):
+        r = offsets[:, i].copy()
+        start = np.empty(npass, np.int64)
+        for j in range(shape[1]):
+            prev = npass
+            for k in range(shape[2] + 1):
+                lev = _level(tile_masks, nt, phi, kind, sel, limits, i, j, k) if k < shape[2] else npass
+                for p in range(lev, prev):
+                    start[p] = k  # runs of passes lev..prev-1 open
+                for p in range(prev, lev):
+                    rows[p, r[p], 0] = i  # runs of passes prev..lev-1 close
+                    rows[p, r[p], 1] = j
+                    rows[p, r[p], 2] = start[p]
+                    rows[p, r[p], 3] = k
+                    r[p] += 1
+                prev = lev
+
+
+def pass_rows(shape, tile_masks, phi, kind: int, sel: int, limits) -> list[np.ndarray]:
+    """For each pass p: (n_p, 4) int64 rows (i, j, k0, k1), in C order, of the samples of a grid of
+    ``shape`` and ``kind`` in the tiles of ``tile_masks[p]`` and the band ``needed(..., limits[p])``.
+    Each pass must contain the previous one (growing masks and limits)."""
+    shape = np.array(shape, np.int64)
+    masks = np.ascontiguousarray(tile_masks, np.bool_)
+    nt = np.array(masks.shape[1:], np.int64)
+    limits = np.ascontiguousarray(limits, np.float64)
+    npass = len(limits)
+    counts = np.zeros((npass, shape[0]), np.int64)
+    _count_runs(shape, masks, nt, phi, kind, sel, limits, counts)
+    offsets = np.zeros_like(counts)
+    np.cumsum(counts[:, :-1], axis=1, out=offsets[:, 1:])
+    rows = np.empty((npass, int(counts.sum(axis=1).max(initial=0)), 4), np.int64)
+    _fill_runs(shape, masks, nt, phi, kind, sel, limits, offsets, rows)
+    return [rows[p, : counts[p].sum()] for p in range(npass)]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -138,15 +289,18 @@ def tiles_covering(cell_mask: np.ndarray) -> np.ndarray:
     return padded.reshape(nt[0], TILE, nt[1], TILE, nt[2], TILE).any(axis=(1, 3, 5))
 
 
+def _dilated(mask: np.ndarray, nt, dilate: int) -> np.ndarray:
+    """The tile mask grown by ``dilate`` rings of its 26 neighbours."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != tuple(nt):
+        raise ValueError(f"tile mask has shape {mask.shape}, expected {tuple(nt)}")
+    if dilate:
+        mask = ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3), bool), iterations=dilate)
+    return mask
+
+
 def _tile_list(mask: np.ndarray | None, nt, dilate: int = 0) -> np.ndarray:
-    if mask is None:
-        mask = np.ones(nt, dtype=bool)
-    else:
-        mask = np.asarray(mask, dtype=bool)
-        if mask.shape != tuple(nt):
-            raise ValueError(f"tile mask has shape {mask.shape}, expected {tuple(nt)}")
-        if dilate:
-            mask = ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3), bool), iterations=dilate)
+    mask = np.ones(nt, dtype=bool) if mask is None else _dilated(mask, nt, dilate)
     return np.ascontiguousarray(np.argwhere(mask), dtype=np.int64)
 
 
@@ -160,45 +314,64 @@ def _check_mac(u, v, w):
     return u, v, w, (nx, ny, nz)
 
 
+@dataclass(frozen=True)
+class Band:
+    """The samples an advection call must get right, as a band of the signed distance φ (m).
+
+    For a cell-centred scalar: the cells with |φ| < ``near``; for the MAC velocity: the faces with
+    φ < ``near`` on one of their two cells (the water and the air within ``near`` of it). ``reach`` (m)
+    bounds how far one trace and its trilinear stencil reach (|u|max dt + 2 dx): BFECC's intermediate
+    fields are computed out to ``near + reach`` and ``near + 2 reach``, so that inside the band the
+    result is the whole-grid result whenever φ is a distance (or underestimates it). Samples outside
+    keep their old values.
+    """
+
+    phi: np.ndarray
+    near: float
+    reach: float
+
+
 class _Advector:
-    """One advection call's geometry: the velocity, the tile lists and the trace of each sample grid."""
+    """One advection call's geometry: the velocity, and the rows of samples of each pass."""
 
-    def __init__(self, u, v, w, origin, dx, dt, cell_shape, tiles):
+    def __init__(self, u, v, w, dx, dt, cell_shape, tiles, band):
         self.u, self.v, self.w = u, v, w
-        self.o = np.asarray(origin, dtype=np.float64).reshape(3)
-        self.dx = float(dx)
-        self.dt = float(dt)
+        self.dt_dx = float(dt) / float(dx)
         self.nt = np.array(tile_shape(cell_shape), dtype=np.int64)
-        self.tiles = tiles
+        self.tiles = None if tiles is None else _dilated(tiles, self.nt, 0)
+        self.band = band
+        if band is None:
+            self.phi = np.zeros((1, 1, 1))
+        else:
+            self.phi = np.ascontiguousarray(band.phi, dtype=np.float64)
+            if self.phi.shape != tuple(cell_shape):
+                raise ValueError(f"band φ has shape {self.phi.shape}, the MAC grid has {tuple(cell_shape)} cells")
 
-    def trace(self, offset, shape, tile_list, dt):
-        g = [np.zeros(shape) for _ in range(3)]
-        _trace_tiles(
-            self.u, self.v, self.w, self.o[0], self.o[1], self.o[2], self.dx, dt,
-            offset[0], offset[1], offset[2], np.array(shape, np.int64), self.nt, tile_list, *g,
-        )  # fmt: skip
-        return g
+    def _rows(self, shape, kind, passes: int) -> list[np.ndarray]:
+        """Rows of each pass p < ``passes``, whose samples reach p traces beyond the result's."""
+        masks = np.empty((passes,) + tuple(self.nt), np.bool_)
+        for p in range(passes):
+            masks[p] = True if self.tiles is None else _dilated(self.tiles, self.nt, p)
+        if self.band is None:
+            return pass_rows(shape, masks, self.phi, kind, 0, np.zeros(passes))
+        limits = self.band.near + np.arange(passes) * self.band.reach
+        return pass_rows(shape, masks, self.phi, kind, 1 if kind == CELL else 2, limits)
 
-    def advect(self, q, offset, scheme):
-        shape = np.array(q.shape, np.int64)
-        active = _tile_list(self.tiles, self.nt)
+    def advect(self, q, kind, scheme):
+        u, v, w = self.u, self.v, self.w
+        out = q.copy()
         if scheme == "sl":
-            out = q.copy()
-            g = self.trace(offset, q.shape, active, self.dt)
-            _interp_tiles(q, *g, shape, self.nt, active, out)
+            (final,) = self._rows(q.shape, kind, 1)
+            _sl_rows(q, u, v, w, kind, self.dt_dx, final, out)
             return out
         # BFECC (Kim et al. 2005, eqs. 1-3) with the extrema limiter.
-        wide = _tile_list(self.tiles, self.nt, dilate=2) if self.tiles is not None else active
-        mid = _tile_list(self.tiles, self.nt, dilate=1) if self.tiles is not None else active
-        g_fwd = self.trace(offset, q.shape, wide, self.dt)
+        final, mid, wide = self._rows(q.shape, kind, 3)
         q_hat = q.copy()
-        _interp_tiles(q, *g_fwd, shape, self.nt, wide, q_hat)  # q^ = A(q^n)
-        g_bwd = self.trace(offset, q.shape, mid, -self.dt)
-        q_bar = q.copy()
-        _interp_tiles(q_hat, *g_bwd, shape, self.nt, mid, q_bar)  # q_ = A^R(q^)
-        q_tilde = q + 0.5 * (q - q_bar)  # q~ = q^n + (q^n - q_)/2
-        out = q.copy()
-        _interp_limited_tiles(q, q_tilde, *g_fwd, shape, self.nt, active, out)  # q^{n+1} = A(q~)
+        g = [np.empty(q.shape) for _ in range(3)]
+        _forward_rows(q, u, v, w, kind, self.dt_dx, wide, q_hat, *g)  # q^ = A(q^n)
+        q_tilde = q.copy()
+        _compensate_rows(q, q_hat, u, v, w, kind, self.dt_dx, mid, q_tilde)  # q~ = q^n + (q^n - q_)/2
+        _limited_rows(q, q_tilde, *g, final, out)  # q^{n+1} = A(q~)
         return out
 
 
@@ -208,29 +381,31 @@ def _check_scheme(scheme: str) -> str:
     return scheme
 
 
-def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None) -> np.ndarray:
+def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,
+                  band: Band | None = None) -> np.ndarray:
     """Advect the cell-centred scalar ``q`` (nx, ny, nz) over ``dt`` seconds through the MAC velocity.
 
     ``scheme`` is "sl" (semi-Lagrangian, RK2 trace) or "bfecc" (with the min/max limiter). ``tiles`` is
-    an optional boolean mask of shape ``tile_shape(q.shape)``; cells outside it keep their values.
-    Returns a new array.
+    an optional boolean mask of shape ``tile_shape(q.shape)``; cells outside it keep their values, as do
+    cells outside the optional ``band`` (cells with |band.phi| < band.near are advected). Returns a new
+    array. The grid is uniform, so ``origin`` only names where it is; the traces run in index space.
     """
     _check_scheme(scheme)
     u, v, w, cells = _check_mac(u, v, w)
     q = np.ascontiguousarray(q, dtype=np.float64)
     if q.shape != cells:
         raise ValueError(f"scalar has shape {q.shape}, the MAC grid has {cells} cells")
-    return _Advector(u, v, w, origin, dx, dt, cells, tiles).advect(q, CELL_OFFSET, scheme)
+    return _Advector(u, v, w, dx, dt, cells, tiles, band).advect(q, CELL, scheme)
 
 
-def advect_velocity(u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None):
+def advect_velocity(u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,
+                    band: Band | None = None):
     """Self-advect the MAC velocity (u, v, w) over ``dt``: every face component is traced back through
-    the old velocity and sampled from its own old component. Returns new arrays (u2, v2, w2)."""
+    the old velocity and sampled from its own old component. Returns new arrays (u2, v2, w2).
+
+    ``tiles`` as for ``advect_scalar``; with a ``band`` only the faces with band.phi < band.near on a
+    side are advected (the water and the air within band.near of it), the others keep their values."""
     _check_scheme(scheme)
     u, v, w, cells = _check_mac(u, v, w)
-    adv = _Advector(u, v, w, origin, dx, dt, cells, tiles)
-    return (
-        adv.advect(u, U_OFFSET, scheme),
-        adv.advect(v, V_OFFSET, scheme),
-        adv.advect(w, W_OFFSET, scheme),
-    )
+    adv = _Advector(u, v, w, dx, dt, cells, tiles, band)
+    return adv.advect(u, U_FACE, scheme), adv.advect(v, V_FACE, scheme), adv.advect(w, W_FACE, scheme)

@@ -24,25 +24,24 @@ CELL_OFFSET = (0.5, 0.5, 0.5)
 U_OFFSET = (0.0, 0.5, 0.5)
 V_OFFSET = (0.5, 0.0, 0.5)
 W_OFFSET = (0.5, 0.5, 0.0)
+# the same four sample grids by number, for kernels (``velocity_at_sample``, advect)
+CELL, U_FACE, V_FACE, W_FACE = 0, 1, 2, 3
 
 
-@kernel
+@kernel(inline=True)
 def _axis_weight(g, n):
     """Lower sample index and upper weight along one axis for the index-space coordinate ``g``.
 
     ``g`` is clamped to [0, n-1]; the lower index is kept <= n-2 so that the upper one exists (for n=1
-    both are 0 and the weight is 0).
+    both are 0 and the weight is 0). Written without data-dependent branches, so that loops over
+    samples vectorise.
     """
-    if g <= 0.0 or n == 1:
-        return 0, 0.0
-    top = n - 1
-    if g >= top:
-        return top - 1, 1.0
-    i = int(g)
+    g = min(max(g, 0.0), n - 1.0)
+    i = min(int(g), max(n - 2, 0))
     return i, g - i
 
 
-@kernel
+@kernel(inline=True)
 def _blend(q, i, fx, j, fy, k, fz):
     """Trilinear blend of the 2x2x2 samples of q from (i, j, k) with upper weights (fx, fy, fz)."""
     nx, ny, nz = q.shape
@@ -58,7 +57,7 @@ def _blend(q, i, fx, j, fy, k, fz):
     return c0 * (1.0 - fz) + c1 * fz
 
 
-@kernel
+@kernel(inline=True)
 def trilerp(q, gx, gy, gz):
     """Trilinear interpolation of ``q`` at index-space coordinates (gx, gy, gz) (sample (i,j,k) at i,j,k)."""
     nx, ny, nz = q.shape
@@ -68,7 +67,7 @@ def trilerp(q, gx, gy, gz):
     return _blend(q, i, fx, j, fy, k, fz)
 
 
-@kernel
+@kernel(inline=True)
 def trilerp_minmax(q, gx, gy, gz):
     """Minimum and maximum of the 2x2x2 samples ``trilerp`` would blend at (gx, gy, gz).
 
@@ -92,17 +91,14 @@ def trilerp_minmax(q, gx, gy, gz):
     return lo, hi
 
 
-@kernel
-def velocity_at(u, v, w, ox, oy, oz, inv_dx, x, y, z):
-    """MAC velocity (m/s) at the world point (x, y, z): each component from its own staggered samples.
+@kernel(inline=True)
+def velocity_at_index(u, v, w, gx, gy, gz):
+    """MAC velocity (m/s) at the point with grid-node coordinates (gx, gy, gz) = (x - origin) / dx.
 
     Along each axis the node-aligned and the centre-aligned weights are computed once and shared by
     the three components.
     """
     nx, ny, nz = v.shape[0], u.shape[1], u.shape[2]
-    gx = (x - ox) * inv_dx
-    gy = (y - oy) * inv_dx
-    gz = (z - oz) * inv_dx
     ixn, fxn = _axis_weight(gx, nx + 1)
     ixc, fxc = _axis_weight(gx - 0.5, nx)
     iyn, fyn = _axis_weight(gy, ny + 1)
@@ -114,6 +110,53 @@ def velocity_at(u, v, w, ox, oy, oz, inv_dx, x, y, z):
         _blend(v, ixc, fxc, iyn, fyn, izc, fzc),
         _blend(w, ixc, fxc, iyc, fyc, izn, fzn),
     )
+
+
+@kernel(inline=True)
+def velocity_at(u, v, w, ox, oy, oz, inv_dx, x, y, z):
+    """MAC velocity (m/s) at the world point (x, y, z): each component from its own staggered samples."""
+    return velocity_at_index(u, v, w, (x - ox) * inv_dx, (y - oy) * inv_dx, (z - oz) * inv_dx)
+
+
+@kernel(inline=True)
+def velocity_at_sample(u, v, w, kind, i, j, k):
+    """MAC velocity (m/s) exactly at sample (i, j, k) of a grid of ``kind`` (CELL, U_FACE, V_FACE, W_FACE).
+
+    The trilinear weights there are 0 or 1/2, so this is the mean of the 1, 2 or 4 nearest samples of
+    each component (clamped at the box like ``trilerp``): what ``velocity_at`` gives, at a quarter of
+    the loads.
+    """
+    nx, ny, nz = v.shape[0], u.shape[1], u.shape[2]
+    i, j, k = np.int64(i), np.int64(j), np.int64(k)  # a prange index may be unsigned
+    # the cells on either side of the sample along each axis (the same cell twice at a cell centre)
+    ia, ib = i, i
+    ja, jb = j, j
+    ka, kb = k, k
+    if kind == U_FACE:
+        ia = i - 1 if i > 0 else i
+        ib = i if i < nx else nx - 1
+    elif kind == V_FACE:
+        ja = j - 1 if j > 0 else j
+        jb = j if j < ny else ny - 1
+    elif kind == W_FACE:
+        ka = k - 1 if k > 0 else k
+        kb = k if k < nz else nz - 1
+    if kind == U_FACE:
+        a = u[i, j, k]
+    else:
+        a = 0.5 * (u[ia, ja, ka] + u[ia + 1, ja, ka]) if kind == CELL else 0.25 * (
+            (u[ia, ja, ka] + u[ia + 1, ja, ka]) + (u[ib, jb, kb] + u[ib + 1, jb, kb]))
+    if kind == V_FACE:
+        b = v[i, j, k]
+    else:
+        b = 0.5 * (v[ia, ja, ka] + v[ia, ja + 1, ka]) if kind == CELL else 0.25 * (
+            (v[ia, ja, ka] + v[ia, ja + 1, ka]) + (v[ib, jb, kb] + v[ib, jb + 1, kb]))
+    if kind == W_FACE:
+        c = w[i, j, k]
+    else:
+        c = 0.5 * (w[ia, ja, ka] + w[ia, ja, ka + 1]) if kind == CELL else 0.25 * (
+            (w[ia, ja, ka] + w[ia, ja, ka + 1]) + (w[ib, jb, kb] + w[ib, jb, kb + 1]))
+    return a, b, c
 
 
 @kernel(parallel=True)

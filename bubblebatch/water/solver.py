@@ -246,6 +246,31 @@ class WaterSolver:
         self._active = active
         return active
 
+    def _advection_bands(self, dt: float):
+        """The samples advection must get right this substep (advect.Band), or (None, None) for all of the
+        active tiles.
+
+        Only when φ is redistanced every substep, so that φ^n is a distance capped at the redistance band:
+        - velocity: the faces with φ^n < D + 2 dx on a side, D = max|u| dt the farthest a trace goes. The
+          water of φ^{n+1} lies within D of today's; faces further out are rebuilt by the next
+          extrapolation.
+        - φ: the cells below the cap (|φ^n| < band). A capped cell is at least a band from the surface,
+          so it keeps its sign over the substep, and redistancing rebuilds its value; it is skipped
+          whenever the surface and the particles' reach (PLS band + 1.5 dx) stay inside the cap.
+        """
+        s = self.settings
+        if s.redistance_interval != 1:
+            return None, None
+        h = s.dx
+        reach = self._max_speed * dt + 2.0 * h
+        band_u = advect.Band(self._phi, reach, reach)
+        cap = s.redistance_band * h
+        needs = (self.pls.params.band if self.pls is not None else 0.0) * h + 1.5 * h
+        band_phi = None
+        if cap > 0.0 and cap - self._max_speed * dt >= needs:
+            band_phi = advect.Band(self._phi, cap, 0.0)
+        return band_u, band_phi
+
     def step(self, dt: float) -> None:
         """Advance the water by ``dt`` seconds (the caller keeps dt ≤ max_dt())."""
         s = self.settings
@@ -265,8 +290,9 @@ class WaterSolver:
         t1 = time.perf_counter()
         clock["extrapolate"] = t1 - t0
         # 2. advection of the velocity and φ through the extrapolated velocity
-        un, vn, wn = advect.advect_velocity(u, v, w, o, h, dt, s.advection, tiles=active)
-        phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active)
+        band_u, band_phi = self._advection_bands(dt)
+        un, vn, wn = advect.advect_velocity(u, v, w, o, h, dt, s.advection, tiles=active, band=band_u)
+        phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi)
         t2 = time.perf_counter()
         clock["advect"] = t2 - t1
         # 3. the surface: particle correction and periodic redistancing

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bubblebatch.jit import set_threads
-from bubblebatch.water.advect import TILE, advect_scalar, advect_velocity, tile_shape, tiles_covering
+from bubblebatch.water.advect import TILE, Band, advect_scalar, advect_velocity, tile_shape, tiles_covering
 from bubblebatch.water.levelset import sphere_sdf
 
 from .test_sampling import reference_trilinear
@@ -197,3 +197,35 @@ def test_unknown_scheme_and_bad_shapes_are_rejected():
         advect_scalar(np.zeros((3, 3, 4)), u, v, w, ORIGIN, 0.1, 0.1, "sl")
     with pytest.raises(ValueError):
         advect_scalar(np.zeros((3, 3, 3)), u, v, w, ORIGIN, 0.1, 0.1, "sl", tiles=np.ones((2, 1, 1), bool))
+
+
+@pytest.mark.parametrize("scheme", ["sl", "bfecc"])
+def test_band_limited_advection_equals_whole_grid_inside_the_band(scheme):
+    """With φ a distance, the band's samples get the whole-grid result and the others keep their values:
+    φ near its zero crossing, and the velocity on the water's faces and just beside them."""
+    n, dx = 28, 1.0 / 28
+    phi = sphere_sdf((n, n, n), np.zeros(3), dx, (0.45, 0.5, 0.52), 0.27)
+    rng = np.random.default_rng(5)
+    u, v, w = random_mac(rng, (n, n, n), scale=0.3)
+    dt = 0.8 * dx / 3.0  # |u| dt well under a cell for these random velocities
+    reach = 3.0 * 0.3 * dt + 2.0 * dx
+    near = 3.0 * dx
+    full = advect_scalar(phi, u, v, w, ORIGIN, dx, dt, scheme)
+    part = advect_scalar(phi, u, v, w, ORIGIN, dx, dt, scheme, band=Band(phi, near, reach))
+    inside = np.abs(phi) < near
+    assert 0.05 < inside.mean() < 0.5
+    np.testing.assert_array_equal(part[inside], full[inside])
+    np.testing.assert_array_equal(part[~inside], phi[~inside])
+    fu, fv, fw = advect_velocity(u, v, w, ORIGIN, dx, dt, scheme)
+    pu, pv, pw = advect_velocity(u, v, w, ORIGIN, dx, dt, scheme, band=Band(phi, reach, reach))
+    for axis, (f, p, q) in enumerate([(fu, pu, u), (fv, pv, v), (fw, pw, w)]):
+        lo = np.full(q.shape, np.inf)
+        hi = np.full(q.shape, np.inf)
+        sl = [slice(None)] * 3
+        sl[axis] = slice(1, None)
+        lo[tuple(sl)] = phi
+        sl[axis] = slice(0, -1)
+        hi[tuple(sl)] = phi
+        faces = np.minimum(lo, hi) < reach
+        np.testing.assert_array_equal(p[faces], f[faces])
+        np.testing.assert_array_equal(p[~faces], q[~faces])
