@@ -4,7 +4,7 @@ prepare (a pure function of the state, so a resumed run takes the same substeps)
     neighbours -> density -> pressure eq. (3) + cohesion -> clusters and bubble ids ->
     buoyancy + drag eqs. (7)-(8) -> accelerations
 step(dt):
-    apply the new bubble ids -> integrate (symplectic Euler) -> viscosity -> walls ->
+    apply the new bubble ids -> integrate (symplectic Euler) -> viscosity -> walls and colliders ->
     burst bubbles whose centre left the water -> emit the bubbles owed over dt
 
 Inertia: a bubble accelerates the water around it, so each particle's inertia is
@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.colliders import Colliders
 from ..model.particles import AirParticles
 from ..model.state import SimState
 from ..model.water_field import WaterField
@@ -69,6 +70,12 @@ class BubbleStage:
         self.lo = np.asarray(cfg["domain"]["min"], float)
         self.hi = np.asarray(cfg["domain"]["max"], float)
         self.emitters = [emit.Emitter.from_spec(e) for e in cfg["emitters"]]
+        colliders = Colliders.from_shot(cfg)
+        self.contact = None
+        if colliders is not None:
+            from .collide import ColliderContact  # compiled only for a shot with colliders
+
+            self.contact = ColliderContact(colliders)
         self._prep: _Prepared | None = None
         self._frame = _FrameCounters()
         self.bubble_count = 0
@@ -185,6 +192,8 @@ class BubbleStage:
                                                  prep.nbrs.offsets, prep.nbrs.indices, min(1.0, visc * dt))
             p.x[:] += dt * p.v
             self._walls(p)
+            if self.contact is not None:
+                self.contact.push_out(p.x, p.v, p.radius)
             t0 = fc.clock("integrate", t0)
             self._burst(state, rel)
             fc.clock("burst", t0)

@@ -76,6 +76,8 @@ SECTIONS: tuple[Section, ...] = (
         _k("boxes", "boxes", [], "m", "extra water boxes, each [[xmin, ymin, zmin], [xmax, ymax, zmax]]"),
         _k("spheres", "vec4s", [], "m", "extra water spheres, each [x, y, z, radius]"),
         _k("meshes", "paths", [], "", "extra water from closed meshes (OBJ, PLY, STL, ... read by trimesh)"),
+        _k("colliders", "paths", [], "", "static obstacles from closed meshes: the water flows around them and "
+           "the bubbles slide along them"),
         _k("dynamics", "str", "auto", "", "solve the water's motion: auto = only when the initial water is not at "
            "rest (boxes, spheres or meshes), on = always, off = still water", choices=("auto", "on", "off")),
         _k("advection", "str", "bfecc", "", "water advection: semi-Lagrangian or BFECC (Kim et al. 2005)",

@@ -158,6 +158,23 @@ def _resolve(shot_dir: Path, value: str) -> str:
     return str(p if p.is_absolute() else (shot_dir / p).resolve())
 
 
+def _closed_mesh_problem(path: str) -> str | None:
+    """Why ``path`` is not a closed triangle mesh the water solver can use, or None."""
+    if not Path(path).is_file():
+        return "file not found"
+    import trimesh  # only shots with water meshes or colliders pay for the import
+
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as e:  # trimesh raises many types for unreadable files
+        return f"cannot read it as a mesh ({type(e).__name__}: {e})"
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        return "holds no triangles"
+    if not mesh.is_watertight:
+        return "not a closed (watertight) mesh, so it has no inside"
+    return None
+
+
 def _check_relations(cfg: dict, shot_dir: Path, problems: list[str]) -> None:
     shot, dom = cfg["shot"], cfg["domain"]
     import re
@@ -183,10 +200,12 @@ def _check_relations(cfg: dict, shot_dir: Path, problems: list[str]) -> None:
     if w["air_density"] >= w["density"]:
         problems.append(f"water.air_density: must be below water.density = {w['density']:g} "
                         f"(got {w['air_density']:g})")
-    for i, m in enumerate(w["meshes"]):
-        w["meshes"][i] = _resolve(shot_dir, m)
-        if not Path(w["meshes"][i]).is_file():
-            problems.append(f"water.meshes[{i}]: file not found (got {w['meshes'][i]})")
+    for key in ("meshes", "colliders"):
+        for i, m in enumerate(w[key]):
+            w[key][i] = _resolve(shot_dir, m)
+            why = _closed_mesh_problem(w[key][i])
+            if why:
+                problems.append(f"water.{key}[{i}]: {why} (got {w[key][i]})")
     for i, b in enumerate(w["boxes"]):
         if not (_inside(b[0], lo, hi) and _inside(b[1], lo, hi)):
             problems.append(f"water.boxes[{i}]: must lie inside the domain {lo}..{hi} (got {b})")

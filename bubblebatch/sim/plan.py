@@ -24,7 +24,8 @@ def stage_plan(cfg: dict) -> list[PlanEntry]:
     if emitting:
         plan.append(PlanEntry("bubbles", True, f"{len(emitting)} emitter(s): emit, SPH pressure eq. (3) + cohesion, "
                                               f"buoyancy, {b['drag']} drag on the "
-                                              f"{b['drag_distribution'].replace('_', ' ')}, burst"))
+                                              f"{b['drag_distribution'].replace('_', ' ')}, burst"
+                                              + (", slide along the colliders" if w["colliders"] else "")))
     else:
         plan.append(PlanEntry("bubbles", False, "no emitter with a rate above 0"))
     surface = []
@@ -33,6 +34,8 @@ def stage_plan(cfg: dict) -> list[PlanEntry]:
     for key in ("boxes", "spheres", "meshes"):
         if w[key]:
             surface.append(f"{len(w[key])} {key if len(w[key]) != 1 else {'boxes': 'box'}.get(key, key[:-1])}")
+    if w["colliders"]:
+        surface.append(f"{len(w['colliders'])} collider{'s' if len(w['colliders']) != 1 else ''}")
     moving = bool(w["boxes"] or w["spheres"] or w["meshes"]) or (b["two_way"] and bool(emitting))
     if b["two_way"] and emitting and w["dynamics"] != "off":
         surface.append("two-way coupled to the bubbles")

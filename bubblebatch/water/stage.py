@@ -10,8 +10,10 @@ import time
 
 import numpy as np
 
+from ..model.colliders import Colliders
 from ..model.state import SimState
 from .forcing import add_impulses
+from .levelset import initial_phi
 from .solver import WaterSettings, WaterSolver
 
 
@@ -34,9 +36,15 @@ class WaterStage:
         if state.water:
             self.solver = WaterSolver.from_arrays(self.settings, state.water)
         else:
-            self.solver = WaterSolver.from_shapes(
-                self.settings, fill_level=w["fill_level"], boxes=[tuple(map(tuple, b)) for b in w["boxes"]],
-                spheres=[(tuple(s[:3]), s[3]) for s in w["spheres"]], meshes=list(w["meshes"]))
+            st = self.settings
+            phi = initial_phi(st.shape, st.origin, st.dx, st.up_axis, fill_level=w["fill_level"],
+                              boxes=[tuple(map(tuple, b)) for b in w["boxes"]],
+                              spheres=[(tuple(s[:3]), s[3]) for s in w["spheres"]], meshes=list(w["meshes"]))
+            colliders = Colliders.from_shot(cfg)
+            solid = None
+            if colliders is not None:
+                phi, solid = colliders.cut_water(phi), colliders.solid_cells()
+            self.solver = WaterSolver(st, phi, solid=solid)
             self.sync_state(state)
         self._wall = 0.0
         self._iterations: list[int] = []
