@@ -8,15 +8,23 @@ solves, and the MGPCG / Jacobi-PCG speed-up as the median of the per-repetition 
 back to back, so the ratio is measured under the same load). Goals: ≤ 15 iterations and ≥ 8× faster
 than Jacobi-PCG at 128³; iterations at 256³ ≤ 1.3× those at 64³.
 
-``python -m bench.bench_pressure [--res 64 128 256] [--reps 5]``; figures also to bench/out/pressure.json.
+``--baseline FILE`` (another version of bubblebatch/water/pressure.py, e.g. a copy of the committed one)
+also times that module on the same tank, each repetition back to back with this one: the median ratios
+(this / baseline) of the solve and of the whole projection (assemble, right-hand side, solve, velocity
+update), and whether both give the same bits.
+
+``python -m bench.bench_pressure [--res 64 128 256] [--reps 5] [--baseline FILE]``; figures also to
+bench/out/pressure.json.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -42,6 +50,39 @@ def tank(n: int):
     v = -0.2 * np.cos(np.pi * xv) * np.sin(np.pi * yv) - 9.81 * 0.01 + 0.05 * np.sin(3 * np.pi * xv)
     w = np.zeros((n, n, n + 1))
     return phi, dx, u, v, w
+
+
+def load_module(path: str):
+    """A pressure module from a file, named by the file's stem (its kernels cache next to it, and Numba's
+    cache finds them again under the same name)."""
+    spec = importlib.util.spec_from_file_location(Path(path).stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def project_once(mod, n: int):
+    """One whole projection (with gravity) of the tank by ``mod``: (seconds, solve seconds, u, v, w, x)."""
+    phi, dx, u, v, w = tank(n)
+    t0 = time.perf_counter()
+    r = mod.project(u, v, w, phi, dx, 0.01, 998.2, gravity=9.81, tolerance=TOLERANCE)
+    return time.perf_counter() - t0, r.info.seconds, (u, v, w, r.x)
+
+
+def against(base, n: int, reps: int) -> dict:
+    """Median ratios this module / ``base`` of the projection and its solve, each pair back to back."""
+    project_once(P, n)
+    project_once(base, n)
+    proj, solv, same = [], [], True
+    for _ in range(reps):
+        tn, sn, outn = project_once(P, n)
+        tb, sb, outb = project_once(base, n)
+        proj.append(tn / tb)
+        solv.append(sn / sb)
+        same &= all(np.array_equal(a, b) for a, b in zip(outn, outb))
+    return {"project_ratio": statistics.median(proj), "solve_ratio": statistics.median(solv),
+            "project_ratio_all": proj, "bit_identical": same}
 
 
 def run(n: int, reps: int, jacobi_reps: int) -> dict:
@@ -78,7 +119,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--jacobi-reps", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--baseline", help="another pressure.py to time back to back against this one")
     args = ap.parse_args(argv)
+    base = load_module(args.baseline) if args.baseline else None
     threads = set_threads(args.threads)
     # compile outside the timings
     phi, dx, u, v, w = tank(16)
@@ -97,8 +140,14 @@ def main(argv=None) -> dict:
                if "jacobi_s" in r else f"{'-':>7} {'-':>9} {'-':>8} {'-':>9}")
         print(f"{n:>5} {r['unknowns']:>10} {r['mgpcg_iterations']:>6} {r['mgpcg_residual']:>9.2e} "
               f"{r['mgpcg_s']:>8.3f} {jac}", flush=True)
+        if base is not None:
+            r["baseline"] = against(base, n, max(1 if big else args.reps, 3))
+            b = r["baseline"]
+            print(f"{'':>5} against {args.baseline}: projection {b['project_ratio']:.3f}x, solve "
+                  f"{b['solve_ratio']:.3f}x its time, {'same bits' if b['bit_identical'] else 'DIFFERENT BITS'}",
+                  flush=True)
     by_n = {r["n"]: r for r in rows}
-    summary = {"threads": threads, "tolerance": TOLERANCE, "runs": rows}
+    summary = {"threads": threads, "tolerance": TOLERANCE, "runs": rows, "baseline": args.baseline}
     if 64 in by_n and 256 in by_n:
         summary["iterations_256_over_64"] = by_n[256]["mgpcg_iterations"] / by_n[64]["mgpcg_iterations"]
         print(f"iterations 256³ / 64³: {summary['iterations_256_over_64']:.2f}")

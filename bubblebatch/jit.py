@@ -8,6 +8,8 @@ uninterrupted run. A test fails on ``njit``/``jit`` written anywhere else.
 
 from __future__ import annotations
 
+import types
+
 import numba
 
 # Threading layer: OpenMP first, then Numba's own workqueue. Debian's TBB (2021.8) made each parallel
@@ -23,13 +25,28 @@ _OPTIONS = dict(cache=True, fastmath=False, nogil=True, error_model="numpy")
 PARALLEL_MIN_ITEMS = 20_000
 
 
+def _renamed(fn, suffix: str):
+    """A copy of the function ``fn`` named ``<name><suffix>``.
+
+    Numba's disk cache is keyed by a function's qualified name and source line, not by its compile
+    options: two builds of one function object would load each other's machine code from the cache
+    (a parallel build running the serial code, or crashing on it). Each build gets its own name.
+    """
+    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = fn.__qualname__ + suffix
+    copy.__doc__ = fn.__doc__
+    return copy
+
+
 def kernel(fn=None, *, parallel: bool | str = False, inline: bool = False):
     """Compile ``fn`` with the package's options.
 
-    ``parallel=True`` for ``prange`` drivers; ``parallel="auto"`` compiles a serial and a parallel build
-    and picks by the size of the first argument (both give the same bits: each row is gathered alone).
-    ``inline=True`` inlines a serial helper into its callers in Numba's IR, so that a call with a
-    constant argument compiles to code specialised for that constant.
+    ``parallel=True`` for ``prange`` drivers; ``parallel="auto"`` compiles a serial build (``prange``
+    becomes ``range``) and a threaded one, and a call picks the threaded one when its first argument
+    has at least PARALLEL_MIN_ITEMS items, or as its ``parallel=`` keyword says (both give the same
+    bits: each output row is computed by one iteration alone). ``inline=True`` inlines a serial helper
+    into its callers in Numba's IR, so that a call with a constant argument compiles to code
+    specialised for that constant.
     """
 
     def wrap(f):
@@ -37,14 +54,16 @@ def kernel(fn=None, *, parallel: bool | str = False, inline: bool = False):
             return numba.njit(inline="always", **_OPTIONS)(f)
         if parallel != "auto":
             return numba.njit(parallel=bool(parallel), **_OPTIONS)(f)
-        serial = numba.njit(parallel=False, **_OPTIONS)(f)
+        serial = numba.njit(parallel=False, **_OPTIONS)(_renamed(f, "_serial"))
         threaded = numba.njit(parallel=True, **_OPTIONS)(f)
 
-        def dispatch(*args):
-            return (threaded if len(args[0]) >= PARALLEL_MIN_ITEMS else serial)(*args)
+        def dispatch(*args, parallel=None):
+            if parallel is None:
+                parallel = len(args[0]) >= PARALLEL_MIN_ITEMS
+            return (threaded if parallel else serial)(*args)
 
         dispatch.serial, dispatch.parallel = serial, threaded
-        dispatch.__name__, dispatch.__doc__ = f.__name__, f.__doc__
+        dispatch.__name__, dispatch.__qualname__, dispatch.__doc__ = f.__name__, f.__qualname__, f.__doc__
         return dispatch
 
     return wrap(fn) if fn is not None else wrap

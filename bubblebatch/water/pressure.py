@@ -35,9 +35,10 @@ bench/bench_pressure.py (gravity + swirl): 11, 12, 13 iterations at 64³, 128³,
 
 Every array of the solve is padded with one ghost cell per side plus one more on the high side (so the
 restriction stencil of an odd-sized level stays inside); vectors are zero off the water cells. Kernels
-visit *rows*: (i, j, k0, k1) spans of water cells in padded indices, so the cost follows the water.
-Dot products are summed per row in parallel and the row sums added serially in order, so the bits do
-not depend on the thread count.
+visit *rows*: (i, j, k0, k1) spans of water cells in padded indices, so the cost follows the water; the
+boundary band is a list of cells per colour instead (it is cut into short runs). Each kernel is written
+once and compiled twice (``kernel(parallel="auto")``), and small levels run the serial build. Dot products are
+summed per row and the row sums added serially in order, so the bits do not depend on the thread count.
 """
 
 from __future__ import annotations
@@ -52,6 +53,17 @@ from bubblebatch.jit import kernel
 
 AIR, WATER, SOLID = 0, 1, 2
 METHODS = ("mgpcg", "jacobi", "cg")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Serial and threaded builds of one kernel
+# ---------------------------------------------------------------------------------------------------
+
+# Small levels run serially: a parallel launch costs a thread barrier, and on shared cores a barrier can
+# cost a whole scheduler time slice. Every kernel below writes only its own cells (or its own row's
+# partial sum), so both builds give the same bits.
+PARALLEL_CELLS = 16384            # row kernels over fewer cells than this run serially
+PARALLEL_GRID = 8 * PARALLEL_CELLS  # grid kernels (labels, diagonals) over fewer padded cells than this
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -70,7 +82,21 @@ def ghost_theta(phi_c, phi_nb, theta_min):
     return th
 
 
-@kernel(parallel=True)
+@kernel
+def _outside_label(i, j, k, n0, n1, n2, open_top, up):
+    """Label of ghost cell (i, j, k) of an n0×n1×n2 box: the open top is air all along the ghost layer
+    above the box, walls elsewhere."""
+    top = (up == 0 and i >= n0) or (up == 1 and j >= n1) or (up == 2 and k >= n2)
+    if up == 0:
+        sides = 0 <= j < n1 and 0 <= k < n2
+    elif up == 1:
+        sides = 0 <= i < n0 and 0 <= k < n2
+    else:
+        sides = 0 <= i < n0 and 0 <= j < n1
+    return AIR if (open_top and top and sides) else SOLID
+
+
+@kernel(parallel="auto")
 def _fine_labels(phi, solid, use_solid, open_top, up, label):
     """label (padded) of each cell: water where φ < 0, solid from the mask and the box walls."""
     nx, ny, nz = phi.shape
@@ -87,16 +113,41 @@ def _fine_labels(phi, solid, use_solid, open_top, up, label):
                     else:
                         label[ip, jp, kp] = AIR
                 else:
-                    top = (up == 0 and i >= nx) or (up == 1 and j >= ny) or (up == 2 and k >= nz)
-                    # the open top is air all along the ghost layer above the box, walls elsewhere
-                    inside_sides = True
-                    if up == 0:
-                        inside_sides = 0 <= j < ny and 0 <= k < nz
-                    elif up == 1:
-                        inside_sides = 0 <= i < nx and 0 <= k < nz
-                    else:
-                        inside_sides = 0 <= i < nx and 0 <= j < ny
-                    label[ip, jp, kp] = AIR if (open_top and top and inside_sides) else SOLID
+                    label[ip, jp, kp] = _outside_label(i, j, k, nx, ny, nz, open_top, up)
+
+
+@kernel(parallel="auto")
+def _coarsen_labels(fine, nf, open_top, up, coarse):
+    """McAdams et al. 2010: Dirichlet if any child is, else interior if any child is, else Neumann."""
+    px, py, pz = coarse.shape
+    nc0, nc1, nc2 = px - 3, py - 3, pz - 3
+    for Ip in prange(px):
+        for Jp in range(py):
+            for Kp in range(pz):
+                I, J, K = Ip - 1, Jp - 1, Kp - 1
+                if not (0 <= I < nc0 and 0 <= J < nc1 and 0 <= K < nc2):
+                    coarse[Ip, Jp, Kp] = _outside_label(I, J, K, nc0, nc1, nc2, open_top, up)
+                    continue
+                air = False
+                wet = False
+                for a in range(2):
+                    i = 2 * I + a
+                    if i >= nf[0]:
+                        continue
+                    for b in range(2):
+                        j = 2 * J + b
+                        if j >= nf[1]:
+                            continue
+                        for c in range(2):
+                            k = 2 * K + c
+                            if k >= nf[2]:
+                                continue
+                            lab = fine[i + 1, j + 1, k + 1]
+                            if lab == AIR:
+                                air = True
+                            elif lab == WATER:
+                                wet = True
+                coarse[Ip, Jp, Kp] = AIR if air else (WATER if wet else SOLID)
 
 
 @kernel
@@ -109,17 +160,23 @@ def _phi_nb(phi, label, ip, jp, kp, di, dj, dk, dx):
     return phi[ip - 1, jp - 1, kp - 1] + dx
 
 
-@kernel(parallel=True)
-def _fine_diag(phi, label, dx, theta_min, diag):
-    """Diagonal of (2) with the ghost-fluid coefficients (3); 0 off water."""
+@kernel(parallel="auto")
+def _diagonal(phi, label, dx, theta_min, ghost_fluid, diag, first, last, count):
+    """Diagonal of (2) on the water cells of a zeroed ``diag``, and per (i, j) row the first and last k
+    (padded) with diag > 0 and their count (first = -1 for none).
+
+    ``ghost_fluid``: the fine level's coefficients (3) for an air neighbour; else (a coarse level,
+    rediscretised) 1 for any non-solid neighbour.
+    """
     px, py, pz = label.shape
     for ip in prange(1, px - 2):
         for jp in range(1, py - 2):
+            f = -1
+            l = -1
+            n_wet = 0
             for kp in range(1, pz - 2):
                 if label[ip, jp, kp] != WATER:
-                    diag[ip, jp, kp] = 0.0
                     continue
-                pc = phi[ip - 1, jp - 1, kp - 1]
                 d = 0.0
                 for n in range(6):
                     ax = n >> 1
@@ -128,94 +185,25 @@ def _fine_diag(phi, label, dx, theta_min, diag):
                     dj = s if ax == 1 else 0
                     dk = s if ax == 2 else 0
                     lab = label[ip + di, jp + dj, kp + dk]
-                    if lab == WATER:
+                    if lab == WATER or (lab == AIR and not ghost_fluid):
                         d += 1.0
                     elif lab == AIR:
-                        d += 1.0 / ghost_theta(pc, _phi_nb(phi, label, ip, jp, kp, di, dj, dk, dx), theta_min)
+                        th = ghost_theta(phi[ip - 1, jp - 1, kp - 1], _phi_nb(phi, label, ip, jp, kp, di, dj, dk, dx),
+                                         theta_min)
+                        d += 1.0 / th
                 diag[ip, jp, kp] = d
-
-
-@kernel(parallel=True)
-def _coarsen_labels(fine, nf, open_top, up, coarse):
-    """McAdams et al. 2010: Dirichlet if any child is, else interior if any child is, else Neumann."""
-    px, py, pz = coarse.shape
-    for Ip in prange(px):
-        for Jp in range(py):
-            for Kp in range(pz):
-                I, J, K = Ip - 1, Jp - 1, Kp - 1
-                nc0, nc1, nc2 = px - 3, py - 3, pz - 3
-                if 0 <= I < nc0 and 0 <= J < nc1 and 0 <= K < nc2:
-                    air = False
-                    wet = False
-                    for a in range(2):
-                        i = 2 * I + a
-                        if i >= nf[0]:
-                            continue
-                        for b in range(2):
-                            j = 2 * J + b
-                            if j >= nf[1]:
-                                continue
-                            for c in range(2):
-                                k = 2 * K + c
-                                if k >= nf[2]:
-                                    continue
-                                lab = fine[i + 1, j + 1, k + 1]
-                                if lab == AIR:
-                                    air = True
-                                elif lab == WATER:
-                                    wet = True
-                    coarse[Ip, Jp, Kp] = AIR if air else (WATER if wet else SOLID)
-                else:
-                    top = (up == 0 and I >= nc0) or (up == 1 and J >= nc1) or (up == 2 and K >= nc2)
-                    if up == 0:
-                        sides = 0 <= J < nc1 and 0 <= K < nc2
-                    elif up == 1:
-                        sides = 0 <= I < nc0 and 0 <= K < nc2
-                    else:
-                        sides = 0 <= I < nc0 and 0 <= J < nc1
-                    coarse[Ip, Jp, Kp] = AIR if (open_top and top and sides) else SOLID
-
-
-@kernel(parallel=True)
-def _coarse_diag(label, diag):
-    """Diagonal of the rediscretised 7-point operator: the count of non-solid neighbours of a water cell."""
-    px, py, pz = label.shape
-    for ip in prange(1, px - 2):
-        for jp in range(1, py - 2):
-            for kp in range(1, pz - 2):
-                d = 0.0
-                if label[ip, jp, kp] == WATER:
-                    d += 1.0 if label[ip - 1, jp, kp] != SOLID else 0.0
-                    d += 1.0 if label[ip + 1, jp, kp] != SOLID else 0.0
-                    d += 1.0 if label[ip, jp - 1, kp] != SOLID else 0.0
-                    d += 1.0 if label[ip, jp + 1, kp] != SOLID else 0.0
-                    d += 1.0 if label[ip, jp, kp - 1] != SOLID else 0.0
-                    d += 1.0 if label[ip, jp, kp + 1] != SOLID else 0.0
-                diag[ip, jp, kp] = d
-
-
-@kernel(parallel=True)
-def _row_extent(diag, first, last):
-    """first/last water k (padded) of each (i, j) row; first = -1 for a row without water."""
-    px, py, pz = diag.shape
-    for ip in prange(px):
-        for jp in range(py):
-            f = -1
-            l = -1
-            for kp in range(pz):
-                if diag[ip, jp, kp] > 0.0:
+                if d > 0.0:
                     if f < 0:
                         f = kp
                     l = kp
+                    n_wet += 1
             first[ip, jp] = f
             last[ip, jp] = l
+            count[ip, jp] = n_wet
 
 
-def water_rows(diag: np.ndarray) -> np.ndarray:
-    """(n, 4) int64 rows (i, j, k0, k1) in padded indices covering every cell with diag > 0, C order."""
-    first = np.empty(diag.shape[:2], np.int64)
-    last = np.empty(diag.shape[:2], np.int64)
-    _row_extent(diag, first, last)
+def _rows(first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """(n, 4) int64 rows (i, j, k0, k1) in padded indices from per-(i, j) extents, C order."""
     ij = np.argwhere(first >= 0)
     rows = np.empty((len(ij), 4), np.int64)
     rows[:, :2] = ij
@@ -224,7 +212,7 @@ def water_rows(diag: np.ndarray) -> np.ndarray:
     return rows
 
 
-@kernel(parallel=True)
+@kernel(parallel="auto")
 def _band_seed(label, diag, rows, air_only, out):
     """out = 1 on water cells with a non-water (or, with ``air_only``, an air) face neighbour."""
     for t in prange(rows.shape[0]):
@@ -241,53 +229,7 @@ def _band_seed(label, diag, rows, air_only, out):
                 out[ip, jp, kp] = 1 if near else 0
 
 
-@kernel(parallel=True)
-def _count_runs(rows, mask, counts):
-    """Number of maximal runs of mask == 1 within each row."""
-    for t in prange(rows.shape[0]):
-        ip, jp, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        c = 0
-        prev = 0
-        for kp in range(k0, k1):
-            m = mask[ip, jp, kp]
-            if m and not prev:
-                c += 1
-            prev = m
-        counts[t] = c
-
-
-@kernel(parallel=True)
-def _fill_runs(rows, mask, offsets, out):
-    for t in prange(rows.shape[0]):
-        ip, jp, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        n = offsets[t]
-        prev = 0
-        for kp in range(k0, k1 + 1):
-            m = mask[ip, jp, kp] if kp < k1 else 0
-            if m and not prev:
-                out[n, 0] = ip
-                out[n, 1] = jp
-                out[n, 2] = kp
-            elif prev and not m:
-                out[n, 3] = kp
-                n += 1
-            prev = m
-
-
-def mask_rows(rows: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(m, 4) rows covering exactly the cells of ``rows`` where mask is set, in the same order."""
-    counts = np.zeros(len(rows), np.int64)
-    if len(rows):
-        _count_runs(rows, mask, counts)
-    offsets = np.zeros(len(rows), np.int64)
-    np.cumsum(counts[:-1], out=offsets[1:])
-    out = np.zeros((int(counts.sum()), 4), np.int64)
-    if len(out):
-        _fill_runs(rows, mask, offsets, out)
-    return out
-
-
-@kernel(parallel=True)
+@kernel(parallel="auto")
 def _band_grow(diag, rows, src, out):
     """out = 1 on water cells that are in src or have a face neighbour in src."""
     for t in prange(rows.shape[0]):
@@ -299,25 +241,57 @@ def _band_grow(diag, rows, src, out):
                 out[ip, jp, kp] = 1 if near else 0
 
 
+@kernel(parallel="auto")
+def _band_cells(rows, mask, offsets, red, black):
+    """Flat padded indices of the cells of ``rows`` where mask is set, by colour (i + j + k) % 2, in row
+    order: row t's start at offsets[t] in each list. With empty lists, only counts them into offsets."""
+    py, pz = mask.shape[1], mask.shape[2]
+    fill = red.shape[0] + black.shape[0] > 0
+    for t in prange(rows.shape[0]):
+        ip, jp, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        n0 = offsets[t, 0]
+        n1 = offsets[t, 1]
+        for kp in range(k0, k1):
+            if mask[ip, jp, kp]:
+                if (ip + jp + kp) & 1:
+                    if fill:
+                        black[n1] = (ip * py + jp) * pz + kp
+                    n1 += 1
+                else:
+                    if fill:
+                        red[n0] = (ip * py + jp) * pz + kp
+                    n0 += 1
+        if not fill:
+            offsets[t, 0] = n0
+            offsets[t, 1] = n1
+
+
+def _band(label, diag, rows, width, air_only, parallel) -> tuple[np.ndarray, np.ndarray]:
+    """The (red, black) flat indices of the water cells within ``width`` face steps of a non-water cell
+    (McAdams et al. 2010's boundary band; none for width 0)."""
+    none = np.zeros(0, np.int64)
+    if width <= 0 or not len(rows):
+        return none, none
+    band = np.zeros(label.shape, np.uint8)
+    _band_seed(label, diag, rows, bool(air_only), band, parallel=parallel)
+    for _ in range(width - 1):
+        grown = np.zeros(label.shape, np.uint8)
+        _band_grow(diag, rows, band, grown, parallel=parallel)
+        band = grown
+    counts = np.zeros((len(rows), 2), np.int64)
+    _band_cells(rows, band, counts, none, none, parallel=parallel)
+    offsets = np.zeros_like(counts)
+    np.cumsum(counts[:-1], axis=0, out=offsets[1:])
+    red, black = np.empty(int(counts[:, 0].sum()), np.int64), np.empty(int(counts[:, 1].sum()), np.int64)
+    _band_cells(rows, band, offsets, red, black, parallel=parallel)
+    return red, black
+
+
 # ---------------------------------------------------------------------------------------------------
 # Operator, smoother and transfers (McAdams et al. 2010)
 # ---------------------------------------------------------------------------------------------------
 
-
-# Every row kernel has three tiers (STYLE.md): a serial ``*_span`` over rows [t0, t1), a ``*_par`` prange
-# driver over NCHUNK fixed chunks of rows, and a wrapper choosing between them. Small levels run
-# serially: a parallel launch costs a thread barrier, and on shared cores a barrier can cost a whole
-# scheduler time slice. Outputs are per cell or per row, so both tiers give the same bits.
-NCHUNK = 64
-PARALLEL_CELLS = 16384  # rows covering fewer cells than this run serially
-
-
-@kernel
-def _chunk(n, c):
-    """Rows [lo, hi) of chunk c of NCHUNK over n rows."""
-    size = (n + NCHUNK - 1) // NCHUNK
-    lo = min(c * size, n)
-    return lo, min(lo + size, n)
+NO_SUM = np.zeros(0)  # a ``part`` argument that asks for no per-row sums
 
 
 @kernel
@@ -325,35 +299,11 @@ def _nbsum(x, i, j, k):
     return x[i - 1, j, k] + x[i + 1, j, k] + x[i, j - 1, k] + x[i, j + 1, k] + x[i, j, k - 1] + x[i, j, k + 1]
 
 
-@kernel
-def _matvec_span(rows, t0, t1, diag, x, y):
-    # y = A x, eq. (2): diag·x_c - Σ water neighbours (x is zero off water)
-    for t in range(t0, t1):
-        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0, k1):
-            d = diag[i, j, k]
-            if d > 0.0:
-                y[i, j, k] = d * x[i, j, k] - _nbsum(x, i, j, k)
-
-
-@kernel(parallel=True)
-def _matvec_par(rows, diag, x, y):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _matvec_span(rows, lo, hi, diag, x, y)
-
-
-def _matvec(rows, diag, x, y, parallel=True):
-    if parallel:
-        _matvec_par(rows, diag, x, y)
-    else:
-        _matvec_span(rows, 0, rows.shape[0], diag, x, y)
-
-
-@kernel
-def _matvec_dot_span(rows, t0, t1, diag, x, y, part):
-    # y = A x and part[row] = Σ x·y (the pᵀAp of CG)
-    for t in range(t0, t1):
+@kernel(parallel="auto")
+def _matvec_dot(rows, diag, x, y, part):
+    # y = A x, eq. (2): diag·x_c - Σ water neighbours (x is zero off water), and part[row] = Σ x·y (the
+    # pᵀAp of CG)
+    for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         s = 0.0
         for k in range(k0, k1):
@@ -365,23 +315,9 @@ def _matvec_dot_span(rows, t0, t1, diag, x, y, part):
         part[t] = s
 
 
-@kernel(parallel=True)
-def _matvec_dot_par(rows, diag, x, y, part):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _matvec_dot_span(rows, lo, hi, diag, x, y, part)
-
-
-def _matvec_dot(rows, diag, x, y, part, parallel=True):
-    if parallel:
-        _matvec_dot_par(rows, diag, x, y, part)
-    else:
-        _matvec_dot_span(rows, 0, rows.shape[0], diag, x, y, part)
-
-
-@kernel
-def _residual_span(rows, t0, t1, diag, x, b, r):
-    for t in range(t0, t1):
+@kernel(parallel="auto")
+def _residual(rows, diag, x, b, r):
+    for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         for k in range(k0, k1):
             d = diag[i, j, k]
@@ -389,99 +325,46 @@ def _residual_span(rows, t0, t1, diag, x, b, r):
                 r[i, j, k] = b[i, j, k] - (d * x[i, j, k] - _nbsum(x, i, j, k))
 
 
-@kernel(parallel=True)
-def _residual_par(rows, diag, x, b, r):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _residual_span(rows, lo, hi, diag, x, b, r)
-
-
-def _residual(rows, diag, x, b, r, parallel=True):
-    if parallel:
-        _residual_par(rows, diag, x, b, r)
-    else:
-        _residual_span(rows, 0, rows.shape[0], diag, x, b, r)
-
-
-@kernel
-def _rbgs_span(rows, t0, t1, diag, x, b, color):
+@kernel(parallel="auto")
+def _rbgs(rows, diag, x, b, color, part):
     # one colour of red-black Gauss-Seidel: x_c = (b_c + Σ nb x) / diag on cells with (i+j+k)%2 == color;
-    # a colour reads only the other colour, so the sweep is race-free and order-independent
-    for t in range(t0, t1):
+    # a colour reads only the other colour, so the sweep is race-free and order-independent. With a
+    # ``part`` (not NO_SUM), also part[row] = Σ b·x: after the last red half-sweep of a V-cycle, the rᵀz
+    # of PCG (black cells are final already, red ones once updated)
+    dot = part.shape[0] > 0
+    for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         for k in range(k0 + ((i + j + k0 + color) & 1), k1, 2):
             d = diag[i, j, k]
             if d > 0.0:
                 x[i, j, k] = (b[i, j, k] + _nbsum(x, i, j, k)) / d
+        if dot:
+            s = 0.0
+            for k in range(k0, k1):
+                s += b[i, j, k] * x[i, j, k]
+            part[t] = s
 
 
-@kernel(parallel=True)
-def _rbgs_par(rows, diag, x, b, color):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _rbgs_span(rows, lo, hi, diag, x, b, color)
+@kernel(parallel="auto")
+def _gs_cells(cells, diag, x, b):
+    # the half-sweep of _rbgs on a list of cells of one colour (flat padded indices): the boundary band,
+    # whose rows are too short for the row loop to pay
+    si, sj = x.shape[1] * x.shape[2], x.shape[2]
+    xf, bf, df = x.reshape(x.size), b.reshape(b.size), diag.reshape(diag.size)
+    for t in prange(cells.shape[0]):
+        c = cells[t]
+        xf[c] = (bf[c] + (xf[c - si] + xf[c + si] + xf[c - sj] + xf[c + sj] + xf[c - 1] + xf[c + 1])) / df[c]
 
 
-def _rbgs(rows, diag, x, b, color, parallel=True):
-    if parallel:
-        _rbgs_par(rows, diag, x, b, color)
-    else:
-        _rbgs_span(rows, 0, rows.shape[0], diag, x, b, color)
-
-
-@kernel
-def _first_red_span(rows, t0, t1, diag, x, b):
+@kernel(parallel="auto")
+def _first_red(rows, diag, x, b):
     # a red sweep from x = 0: red x_c = b_c / diag (its black neighbours are 0), black x_c = 0; this
     # replaces zeroing x and the first half-sweep of a V-cycle level
-    for t in range(t0, t1):
+    for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         for k in range(k0, k1):
             d = diag[i, j, k]
             x[i, j, k] = b[i, j, k] / d if (d > 0.0 and ((i + j + k) & 1) == 0) else 0.0
-
-
-@kernel(parallel=True)
-def _first_red_par(rows, diag, x, b):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _first_red_span(rows, lo, hi, diag, x, b)
-
-
-def _first_red(rows, diag, x, b, parallel=True):
-    if parallel:
-        _first_red_par(rows, diag, x, b)
-    else:
-        _first_red_span(rows, 0, rows.shape[0], diag, x, b)
-
-
-@kernel
-def _red_dot_span(rows, t0, t1, diag, x, b, part):
-    # the last red half-sweep of a V-cycle fused with part[row] = Σ b·x (the rᵀz of PCG): black cells
-    # are final already, red ones are final once updated
-    for t in range(t0, t1):
-        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0 + ((i + j + k0) & 1), k1, 2):
-            d = diag[i, j, k]
-            if d > 0.0:
-                x[i, j, k] = (b[i, j, k] + _nbsum(x, i, j, k)) / d
-        s = 0.0
-        for k in range(k0, k1):
-            s += b[i, j, k] * x[i, j, k]
-        part[t] = s
-
-
-@kernel(parallel=True)
-def _red_dot_par(rows, diag, x, b, part):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _red_dot_span(rows, lo, hi, diag, x, b, part)
-
-
-def _red_dot(rows, diag, x, b, part, parallel=True):
-    if parallel:
-        _red_dot_par(rows, diag, x, b, part)
-    else:
-        _red_dot_span(rows, 0, rows.shape[0], diag, x, b, part)
 
 
 @kernel
@@ -499,59 +382,15 @@ def _gs_serial(rows, diag, x, b, sweeps, reverse):
 
 
 @kernel
-def _copy_rows_span(rows, t0, t1, src, dst):
-    for t in range(t0, t1):
-        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0, k1):
-            dst[i, j, k] = src[i, j, k]
-
-
-@kernel(parallel=True)
-def _copy_rows_par(rows, src, dst):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _copy_rows_span(rows, lo, hi, src, dst)
-
-
-def _copy_rows(rows, src, dst, parallel=True):
-    if parallel:
-        _copy_rows_par(rows, src, dst)
-    else:
-        _copy_rows_span(rows, 0, rows.shape[0], src, dst)
-
-
-@kernel
-def _zero_rows_span(rows, t0, t1, x):
-    for t in range(t0, t1):
-        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0, k1):
-            x[i, j, k] = 0.0
-
-
-@kernel(parallel=True)
-def _zero_rows_par(rows, x):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _zero_rows_span(rows, lo, hi, x)
-
-
-def _zero_rows(rows, x, parallel=True):
-    if parallel:
-        _zero_rows_par(rows, x)
-    else:
-        _zero_rows_span(rows, 0, rows.shape[0], x)
-
-
-@kernel
 def _w4(a):
     # 1D restriction weights (1, 3, 3, 1)/4 of fine cells 2I-1 .. 2I+2 for coarse cell I
     return 0.25 if (a == 0 or a == 3) else 0.75
 
 
-@kernel
-def _restrict_span(crows, t0, t1, cdiag, r, bc):
+@kernel(parallel="auto")
+def _restrict(crows, cdiag, r, bc):
     # bc = 4 R r = (Pᵀ r) / 2 on coarse water cells; fine padded index of offset a is 2 Ip - 2 + a
-    for t in range(t0, t1):
+    for t in prange(crows.shape[0]):
         I, J, K0, K1 = crows[t, 0], crows[t, 1], crows[t, 2], crows[t, 3]
         for K in range(K0, K1):
             if cdiag[I, J, K] <= 0.0:
@@ -570,24 +409,10 @@ def _restrict_span(crows, t0, t1, cdiag, r, bc):
             bc[I, J, K] = 0.5 * s
 
 
-@kernel(parallel=True)
-def _restrict_par(crows, cdiag, r, bc):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(crows.shape[0], c)
-        _restrict_span(crows, lo, hi, cdiag, r, bc)
-
-
-def _restrict(crows, cdiag, r, bc, parallel=True):
-    if parallel:
-        _restrict_par(crows, cdiag, r, bc)
-    else:
-        _restrict_span(crows, 0, crows.shape[0], cdiag, r, bc)
-
-
-@kernel
-def _prolong_add_span(frows, t0, t1, fdiag, xc, x):
+@kernel(parallel="auto")
+def _prolong_add(frows, fdiag, xc, x):
     # x += P xc on fine water cells: trilinear, weights 3/4 to the parent and 1/4 to its other neighbour
-    for t in range(t0, t1):
+    for t in prange(frows.shape[0]):
         ip, jp, k0, k1 = frows[t, 0], frows[t, 1], frows[t, 2], frows[t, 3]
         i = ip - 1
         j = jp - 1
@@ -609,28 +434,30 @@ def _prolong_add_span(frows, t0, t1, fdiag, xc, x):
             x[ip, jp, kp] += s
 
 
-@kernel(parallel=True)
-def _prolong_add_par(frows, fdiag, xc, x):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(frows.shape[0], c)
-        _prolong_add_span(frows, lo, hi, fdiag, xc, x)
-
-
-def _prolong_add(frows, fdiag, xc, x, parallel=True):
-    if parallel:
-        _prolong_add_par(frows, fdiag, xc, x)
-    else:
-        _prolong_add_span(frows, 0, frows.shape[0], fdiag, xc, x)
-
-
 # ---------------------------------------------------------------------------------------------------
 # CG vector kernels (per-row partial sums, reduced serially)
 # ---------------------------------------------------------------------------------------------------
 
 
-@kernel
-def _dot_rows_span(rows, t0, t1, a, b, part):
-    for t in range(t0, t1):
+@kernel(parallel="auto")
+def _copy_rows(rows, src, dst):
+    for t in prange(rows.shape[0]):
+        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        for k in range(k0, k1):
+            dst[i, j, k] = src[i, j, k]
+
+
+@kernel(parallel="auto")
+def _zero_rows(rows, x):
+    for t in prange(rows.shape[0]):
+        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        for k in range(k0, k1):
+            x[i, j, k] = 0.0
+
+
+@kernel(parallel="auto")
+def _dot_rows(rows, a, b, part):
+    for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         s = 0.0
         for k in range(k0, k1):
@@ -638,42 +465,14 @@ def _dot_rows_span(rows, t0, t1, a, b, part):
         part[t] = s
 
 
-@kernel(parallel=True)
-def _dot_rows_par(rows, a, b, part):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _dot_rows_span(rows, lo, hi, a, b, part)
-
-
-def _dot_rows(rows, a, b, part, parallel=True):
-    if parallel:
-        _dot_rows_par(rows, a, b, part)
-    else:
-        _dot_rows_span(rows, 0, rows.shape[0], a, b, part)
-
-
-@kernel
-def _absmax_rows_span(rows, t0, t1, a, part):
-    for t in range(t0, t1):
+@kernel(parallel="auto")
+def _absmax_rows(rows, a, part):
+    for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         m = 0.0
         for k in range(k0, k1):
             m = max(m, abs(a[i, j, k]))
         part[t] = m
-
-
-@kernel(parallel=True)
-def _absmax_rows_par(rows, a, part):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _absmax_rows_span(rows, lo, hi, a, part)
-
-
-def _absmax_rows(rows, a, part, parallel=True):
-    if parallel:
-        _absmax_rows_par(rows, a, part)
-    else:
-        _absmax_rows_span(rows, 0, rows.shape[0], a, part)
 
 
 @kernel
@@ -685,10 +484,11 @@ def serial_sum(part):
     return s
 
 
-@kernel
-def _update_xr_span(rows, t0, t1, alpha, p, q, x, r, part):
-    # x += α p, r -= α q, part[row] = max |r|
-    for t in range(t0, t1):
+@kernel(parallel="auto")
+def _update_xr(rows, alpha, p, q, x, r, part, first_red, diag, z):
+    # x += α p, r -= α q, part[row] = max |r|; with ``first_red`` also z = the first red half-sweep of
+    # the next V-cycle from r (_first_red, fused: r is read once)
+    for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         m = 0.0
         for k in range(k0, k1):
@@ -696,50 +496,25 @@ def _update_xr_span(rows, t0, t1, alpha, p, q, x, r, part):
             rr = r[i, j, k] - alpha * q[i, j, k]
             r[i, j, k] = rr
             m = max(m, abs(rr))
+            if first_red:
+                d = diag[i, j, k]
+                z[i, j, k] = rr / d if (d > 0.0 and ((i + j + k) & 1) == 0) else 0.0
         part[t] = m
 
 
-@kernel(parallel=True)
-def _update_xr_par(rows, alpha, p, q, x, r, part):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _update_xr_span(rows, lo, hi, alpha, p, q, x, r, part)
-
-
-def _update_xr(rows, alpha, p, q, x, r, part, parallel=True):
-    if parallel:
-        _update_xr_par(rows, alpha, p, q, x, r, part)
-    else:
-        _update_xr_span(rows, 0, rows.shape[0], alpha, p, q, x, r, part)
-
-
-@kernel
-def _update_p_span(rows, t0, t1, beta, z, p):
+@kernel(parallel="auto")
+def _update_p(rows, beta, z, p):
     # p = z + β p
-    for t in range(t0, t1):
+    for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         for k in range(k0, k1):
             p[i, j, k] = z[i, j, k] + beta * p[i, j, k]
 
 
-@kernel(parallel=True)
-def _update_p_par(rows, beta, z, p):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _update_p_span(rows, lo, hi, beta, z, p)
-
-
-def _update_p(rows, beta, z, p, parallel=True):
-    if parallel:
-        _update_p_par(rows, beta, z, p)
-    else:
-        _update_p_span(rows, 0, rows.shape[0], beta, z, p)
-
-
-@kernel
-def _jacobi_dot_span(rows, t0, t1, diag, r, z, part):
+@kernel(parallel="auto")
+def _jacobi_dot(rows, diag, r, z, part):
     # z = D⁻¹ r, part[row] = Σ r·z
-    for t in range(t0, t1):
+    for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         s = 0.0
         for k in range(k0, k1):
@@ -751,26 +526,12 @@ def _jacobi_dot_span(rows, t0, t1, diag, r, z, part):
         part[t] = s
 
 
-@kernel(parallel=True)
-def _jacobi_dot_par(rows, diag, r, z, part):
-    for c in prange(NCHUNK):
-        lo, hi = _chunk(rows.shape[0], c)
-        _jacobi_dot_span(rows, lo, hi, diag, r, z, part)
-
-
-def _jacobi_dot(rows, diag, r, z, part, parallel=True):
-    if parallel:
-        _jacobi_dot_par(rows, diag, r, z, part)
-    else:
-        _jacobi_dot_span(rows, 0, rows.shape[0], diag, r, z, part)
-
-
 # ---------------------------------------------------------------------------------------------------
 # Right-hand side and velocity update (eqs. 1-3)
 # ---------------------------------------------------------------------------------------------------
 
 
-@kernel(parallel=True)
+@kernel(parallel="auto")
 def _rhs(rows, label, u, v, w, dx, b):
     # b_c = -dx Σ (out - in) face velocity of eq. (2); faces against a solid count as 0
     for t in prange(rows.shape[0]):
@@ -791,28 +552,22 @@ def _rhs(rows, label, u, v, w, dx, b):
 
 
 @kernel
-def _face_update(q, fi, fj, fk, x, phi, label, ip, jp, kp, di, dj, dk, dx, theta_min, high):
-    """Eq. (1) on the face between water cell c = (ip, jp, kp) and its neighbour c + d (d = ±e_axis).
-
-    ``high``: the neighbour is on the high side. x_R - x_L uses the ghost value (3) when it is air.
-    """
-    lab = label[ip + di, jp + dj, kp + dk]
-    xc = x[ip, jp, kp]
-    if lab == SOLID:
-        q[fi, fj, fk] = 0.0
-        return
-    if lab == WATER:
-        xn = x[ip + di, jp + dj, kp + dk]
-    else:
-        th = ghost_theta(phi[ip - 1, jp - 1, kp - 1], _phi_nb(phi, label, ip, jp, kp, di, dj, dk, dx), theta_min)
-        xn = xc * (1.0 - 1.0 / th)
-    if high:
-        q[fi, fj, fk] -= (xn - xc) / dx
-    else:
-        q[fi, fj, fk] -= (xc - xn) / dx
+def _nb_x(x, phi, label, lab, ip, jp, kp, di, dj, dk, dx, theta_min):
+    """x of the neighbour (ip+di, ...) of water cell (ip, jp, kp) with label ``lab``: the ghost value
+    x_c (1 - 1/θ) of eq. (3) when it is air (its own value otherwise; unused against a solid)."""
+    if lab != AIR:
+        return x[ip + di, jp + dj, kp + dk]
+    th = ghost_theta(phi[ip - 1, jp - 1, kp - 1], _phi_nb(phi, label, ip, jp, kp, di, dj, dk, dx), theta_min)
+    return x[ip, jp, kp] * (1.0 - 1.0 / th)
 
 
-@kernel(parallel=True)
+@kernel
+def _face(q, lab, x_low, x_high, dx):
+    """Eq. (1) on a face given the x of its low and high cell: 0 against a solid (∂p/∂n = 0)."""
+    return 0.0 if lab == SOLID else q - (x_high - x_low) / dx
+
+
+@kernel(parallel="auto")
 def _apply_pressure(rows, label, x, phi, dx, theta_min, u, v, w):
     # every water cell updates its low faces, and its high faces when the high neighbour is not water:
     # each face is written by exactly one cell (no races)
@@ -823,18 +578,28 @@ def _apply_pressure(rows, label, x, phi, dx, theta_min, u, v, w):
             if label[ip, jp, kp] != WATER:
                 continue
             k = kp - 1
-            _face_update(u, i, j, k, x, phi, label, ip, jp, kp, -1, 0, 0, dx, theta_min, False)
-            _face_update(v, i, j, k, x, phi, label, ip, jp, kp, 0, -1, 0, dx, theta_min, False)
-            _face_update(w, i, j, k, x, phi, label, ip, jp, kp, 0, 0, -1, dx, theta_min, False)
-            if label[ip + 1, jp, kp] != WATER:
-                _face_update(u, i + 1, j, k, x, phi, label, ip, jp, kp, 1, 0, 0, dx, theta_min, True)
-            if label[ip, jp + 1, kp] != WATER:
-                _face_update(v, i, j + 1, k, x, phi, label, ip, jp, kp, 0, 1, 0, dx, theta_min, True)
-            if label[ip, jp, kp + 1] != WATER:
-                _face_update(w, i, j, k + 1, x, phi, label, ip, jp, kp, 0, 0, 1, dx, theta_min, True)
+            xc = x[ip, jp, kp]
+            lab = label[ip - 1, jp, kp]
+            u[i, j, k] = _face(u[i, j, k], lab, _nb_x(x, phi, label, lab, ip, jp, kp, -1, 0, 0, dx, theta_min), xc, dx)
+            lab = label[ip, jp - 1, kp]
+            v[i, j, k] = _face(v[i, j, k], lab, _nb_x(x, phi, label, lab, ip, jp, kp, 0, -1, 0, dx, theta_min), xc, dx)
+            lab = label[ip, jp, kp - 1]
+            w[i, j, k] = _face(w[i, j, k], lab, _nb_x(x, phi, label, lab, ip, jp, kp, 0, 0, -1, dx, theta_min), xc, dx)
+            lab = label[ip + 1, jp, kp]
+            if lab != WATER:
+                xn = _nb_x(x, phi, label, lab, ip, jp, kp, 1, 0, 0, dx, theta_min)
+                u[i + 1, j, k] = _face(u[i + 1, j, k], lab, xc, xn, dx)
+            lab = label[ip, jp + 1, kp]
+            if lab != WATER:
+                xn = _nb_x(x, phi, label, lab, ip, jp, kp, 0, 1, 0, dx, theta_min)
+                v[i, j + 1, k] = _face(v[i, j + 1, k], lab, xc, xn, dx)
+            lab = label[ip, jp, kp + 1]
+            if lab != WATER:
+                xn = _nb_x(x, phi, label, lab, ip, jp, kp, 0, 0, 1, dx, theta_min)
+                w[i, j, k + 1] = _face(w[i, j, k + 1], lab, xc, xn, dx)
 
 
-@kernel(parallel=True)
+@kernel(parallel="auto")
 def _add_to_water_faces(rows, label, q, axis, value):
     # q += value on every face of a water cell, each face once (low faces, and high faces whose
     # neighbour is not water)
@@ -850,7 +615,7 @@ def _add_to_water_faces(rows, label, q, axis, value):
                 q[i + (axis == 0), j + (axis == 1), k + (axis == 2)] += value
 
 
-@kernel(parallel=True)
+@kernel(parallel="auto")
 def _unpad(rows, xp, out):
     for t in prange(rows.shape[0]):
         ip, jp, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
@@ -875,7 +640,8 @@ class Level:
     label: np.ndarray
     diag: np.ndarray
     rows: np.ndarray
-    band: np.ndarray
+    band: tuple[np.ndarray, np.ndarray]  # flat padded indices of the band's red and black cells
+    unknowns: int = 0       # cells with diag > 0
     par: bool = True        # the level's rows are worth a parallel launch
     band_par: bool = True
     x: np.ndarray | None = None
@@ -912,7 +678,7 @@ class PoissonSystem:
 
     @property
     def unknowns(self) -> int:
-        return int(np.count_nonzero(self.fine.diag > 0.0))
+        return self.fine.unknowns
 
     def zeros(self) -> np.ndarray:
         return np.zeros(_padded(self.shape))
@@ -926,12 +692,12 @@ class PoissonSystem:
 
     def unpad(self, xp: np.ndarray) -> np.ndarray:
         out = np.zeros(self.shape)
-        _unpad(self.fine.rows, xp, out)
+        _unpad(self.fine.rows, xp, out, parallel=self.fine.par)
         return out
 
     def matvec(self, xp: np.ndarray) -> np.ndarray:
         y = self.zeros()
-        _matvec(self.fine.rows, self.fine.diag, xp, y)
+        _matvec_dot(self.fine.rows, self.fine.diag, xp, y, np.zeros(len(self.fine.rows)), parallel=self.fine.par)
         return y
 
 
@@ -939,20 +705,20 @@ def _cells(rows: np.ndarray) -> int:
     return int((rows[:, 3] - rows[:, 2]).sum()) if len(rows) else 0
 
 
-def _level(shape, label, diag, rows, band) -> Level:
-    return Level(shape, label, diag, rows, band, _cells(rows) >= PARALLEL_CELLS, _cells(band) >= PARALLEL_CELLS)
-
-
-def _band(label, diag, rows, width, air_only) -> np.ndarray:
-    """Rows of the water cells within ``width`` face steps of a non-water cell (none for width 0)."""
-    band = np.zeros(label.shape, np.uint8)
-    if width > 0 and len(rows):
-        _band_seed(label, diag, rows, bool(air_only), band)
-        for _ in range(width - 1):
-            grown = np.zeros(label.shape, np.uint8)
-            _band_grow(diag, rows, band, grown)
-            band = grown
-    return mask_rows(rows, band)
+def _level(label, phi, dx, theta_min, ghost_fluid, band_width, band_air_only) -> Level:
+    """A level's diagonal, rows and band from its labels (``ghost_fluid``: the fine level, from φ)."""
+    grid_par = label.size >= PARALLEL_GRID
+    diag = np.zeros(label.shape)
+    first = np.empty(label.shape[:2], np.int64)
+    first[:] = -1
+    last, count = first.copy(), np.zeros(label.shape[:2], np.int64)
+    _diagonal(phi, label, dx, theta_min, ghost_fluid, diag, first, last, count, parallel=grid_par)
+    rows = _rows(first, last)
+    par = _cells(rows) >= PARALLEL_CELLS
+    band = _band(label, diag, rows, band_width, band_air_only, par)
+    shape = tuple(n - 3 for n in label.shape)
+    band_par = len(band[0]) + len(band[1]) >= PARALLEL_CELLS
+    return Level(shape, label, diag, rows, band, int(count.sum()), par, band_par)
 
 
 def assemble(phi, dx: float, *, open_top: bool = True, up_axis: int = 1, solid=None,
@@ -968,20 +734,16 @@ def assemble(phi, dx: float, *, open_top: bool = True, up_axis: int = 1, solid=N
     if use_solid and sol.shape != shape:
         raise ValueError(f"solid mask has shape {sol.shape}, φ has {shape}")
     label = np.empty(_padded(shape), np.int8)
-    _fine_labels(phi, sol, use_solid, bool(open_top), int(up_axis), label)
-    diag = np.zeros(_padded(shape))
-    _fine_diag(phi, label, float(dx), float(theta_min), diag)
-    rows = water_rows(diag)
-    levels = [_level(shape, label, diag, rows, _band(label, diag, rows, band_width, band_air_only))]
+    _fine_labels(phi, sol, use_solid, bool(open_top), int(up_axis), label, parallel=label.size >= PARALLEL_GRID)
+    band = (band_width, band_air_only)
+    levels = [_level(label, phi, float(dx), float(theta_min), True, *band)]
+    no_phi = np.zeros((1, 1, 1))
     while max(levels[-1].shape) > coarsest:
         fs = levels[-1].shape
-        cs = tuple(-(-n // 2) for n in fs)
-        clabel = np.empty(_padded(cs), np.int8)
-        _coarsen_labels(levels[-1].label, np.array(fs, np.int64), bool(open_top), int(up_axis), clabel)
-        cdiag = np.zeros(_padded(cs))
-        _coarse_diag(clabel, cdiag)
-        crows = water_rows(cdiag)
-        levels.append(_level(cs, clabel, cdiag, crows, _band(clabel, cdiag, crows, band_width, band_air_only)))
+        clabel = np.empty(_padded(tuple(-(-n // 2) for n in fs)), np.int8)
+        _coarsen_labels(levels[-1].label, np.array(fs, np.int64), bool(open_top), int(up_axis), clabel,
+                        parallel=clabel.size >= PARALLEL_GRID)
+        levels.append(_level(clabel, no_phi, 1.0, 1.0, False, *band))
     return PoissonSystem(shape, float(dx), float(theta_min), bool(open_top), int(up_axis), phi, levels)
 
 
@@ -1003,50 +765,58 @@ class VCycle:
         f = self.levels[0]
         f.r = np.zeros(f.label.shape)
 
-    def _down(self, lev, x, b):
+    @property
+    def takes_first_red(self) -> bool:
+        """Whether a caller may do the fine level's first red half-sweep (``_update_xr`` with first_red)."""
+        return len(self.levels) > 1
+
+    def _band(self, lev, x, b, colours):
+        if len(lev.band[0]) + len(lev.band[1]):
+            for _ in range(self.nb):
+                for c in colours:
+                    _gs_cells(lev.band[c], lev.diag, x, b, parallel=lev.band_par)
+
+    def _down(self, lev, x, b, first_red_done=False):
         # from x = 0: the first red half-sweep needs no zeroing and reads no neighbours
-        _first_red(lev.rows, lev.diag, x, b, lev.par)
-        _rbgs(lev.rows, lev.diag, x, b, 1, lev.par)
+        if not first_red_done:
+            _first_red(lev.rows, lev.diag, x, b, parallel=lev.par)
+        _rbgs(lev.rows, lev.diag, x, b, 1, NO_SUM, parallel=lev.par)
         for _ in range(self.nu - 1):
-            _rbgs(lev.rows, lev.diag, x, b, 0, lev.par)
-            _rbgs(lev.rows, lev.diag, x, b, 1, lev.par)
-        for _ in range(self.nb):
-            _rbgs(lev.band, lev.diag, x, b, 0, lev.band_par)
-            _rbgs(lev.band, lev.diag, x, b, 1, lev.band_par)
+            _rbgs(lev.rows, lev.diag, x, b, 0, NO_SUM, parallel=lev.par)
+            _rbgs(lev.rows, lev.diag, x, b, 1, NO_SUM, parallel=lev.par)
+        self._band(lev, x, b, (0, 1))
 
     def _up(self, lev, x, b, part=None):
-        for _ in range(self.nb):
-            _rbgs(lev.band, lev.diag, x, b, 1, lev.band_par)
-            _rbgs(lev.band, lev.diag, x, b, 0, lev.band_par)
+        self._band(lev, x, b, (1, 0))
         for s in range(self.nu):
-            _rbgs(lev.rows, lev.diag, x, b, 1, lev.par)
-            if part is not None and s == self.nu - 1:
-                _red_dot(lev.rows, lev.diag, x, b, part, lev.par)
-            else:
-                _rbgs(lev.rows, lev.diag, x, b, 0, lev.par)
+            _rbgs(lev.rows, lev.diag, x, b, 1, NO_SUM, parallel=lev.par)
+            last = part is not None and s == self.nu - 1
+            _rbgs(lev.rows, lev.diag, x, b, 0, part if last else NO_SUM, parallel=lev.par)
 
-    def __call__(self, r: np.ndarray, z: np.ndarray, part: np.ndarray | None = None) -> None:
-        """z = M⁻¹ r; with ``part``, also part[row] = Σ r·z over each fine row."""
+    def __call__(self, r: np.ndarray, z: np.ndarray, part: np.ndarray | None = None,
+                 first_red_done: bool = False) -> None:
+        """z = M⁻¹ r; with ``part``, also part[row] = Σ r·z over each fine row. ``first_red_done``: z holds
+        the fine level's first red half-sweep already (see ``takes_first_red``)."""
         levels = self.levels
         n = len(levels)
         xs = [z] + [lev.x for lev in levels[1:]]
         bs = [r] + [lev.b for lev in levels[1:]]
         for lvl in range(n - 1):
             lev = levels[lvl]
-            self._down(lev, xs[lvl], bs[lvl])
-            _residual(lev.rows, lev.diag, xs[lvl], bs[lvl], lev.r, lev.par)
+            self._down(lev, xs[lvl], bs[lvl], first_red_done and lvl == 0)
+            _residual(lev.rows, lev.diag, xs[lvl], bs[lvl], lev.r, parallel=lev.par)
             nxt = levels[lvl + 1]
-            _restrict(nxt.rows, nxt.diag, lev.r, bs[lvl + 1], lev.par)
+            _restrict(nxt.rows, nxt.diag, lev.r, bs[lvl + 1], parallel=lev.par)
         bot = levels[-1]
-        _zero_rows(bot.rows, xs[-1], False)
+        _zero_rows(bot.rows, xs[-1], parallel=False)
         _gs_serial(bot.rows, bot.diag, xs[-1], bs[-1], self.bottom, False)
         _gs_serial(bot.rows, bot.diag, xs[-1], bs[-1], self.bottom, True)
         for lvl in range(n - 2, -1, -1):
             lev = levels[lvl]
-            _prolong_add(lev.rows, lev.diag, xs[lvl + 1], xs[lvl], lev.par)
+            _prolong_add(lev.rows, lev.diag, xs[lvl + 1], xs[lvl], parallel=lev.par)
             self._up(lev, xs[lvl], bs[lvl], part if lvl == 0 else None)
         if n == 1 and part is not None:
-            _dot_rows(levels[0].rows, r, z, part, levels[0].par)
+            _dot_rows(levels[0].rows, r, z, part, parallel=levels[0].par)
 
 
 def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolerance: float = 1e-6,
@@ -1066,8 +836,8 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
     if nrows == 0:
         return x, SolveInfo(0, 0.0, True, time.perf_counter() - t0, method, 0, len(system.levels))
     r = system.zeros()
-    _copy_rows(rows, b, r, par)  # vectors live on the water rows only: no whole-grid copies
-    _absmax_rows(rows, r, part, par)
+    _copy_rows(rows, b, r, parallel=par)  # vectors live on the water rows only: no whole-grid copies
+    _absmax_rows(rows, r, part, parallel=par)
     bnorm = float(part[:nrows].max())
     if bnorm == 0.0:
         return x, SolveInfo(0, 0.0, True, time.perf_counter() - t0, method, system.unknowns, len(system.levels))
@@ -1075,40 +845,42 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
     q = system.zeros()
     pr = part[:nrows]
     precond = VCycle(system, smoothing, boundary, bottom) if method == "mgpcg" else None
+    # the update of x and r also does the next V-cycle's first red half-sweep into z (r is read once)
+    first_red = precond is not None and precond.takes_first_red
 
-    def apply_m():
+    def apply_m(first_red_done):
         # z = M⁻¹ r; returns rᵀz
         if method == "mgpcg":
-            precond(r, z, pr)  # the last half-sweep also sums rᵀz
+            precond(r, z, pr, first_red_done)  # the last half-sweep also sums rᵀz
         elif method == "jacobi":
-            _jacobi_dot(rows, diag, r, z, pr, par)
+            _jacobi_dot(rows, diag, r, z, pr, parallel=par)
         else:
-            _copy_rows(rows, r, z, par)
-            _dot_rows(rows, r, z, pr, par)
+            _copy_rows(rows, r, z, parallel=par)
+            _dot_rows(rows, r, z, pr, parallel=par)
         return serial_sum(pr)
 
-    rz = apply_m()
+    rz = apply_m(False)
     p = system.zeros()
-    _copy_rows(rows, z, p, par)
+    _copy_rows(rows, z, p, parallel=par)
     res = 1.0
     it = 0
     converged = False
     while it < max_iterations:
-        _matvec_dot(rows, diag, p, q, pr, par)
+        _matvec_dot(rows, diag, p, q, pr, parallel=par)
         pq = serial_sum(pr)
         if not pq > 0.0:
             break
         alpha = rz / pq
-        _update_xr(rows, alpha, p, q, x, r, pr, par)
+        _update_xr(rows, alpha, p, q, x, r, pr, first_red, diag, z, parallel=par)
         it += 1
         res = float(pr.max()) / bnorm
         if res <= tolerance:
             converged = True
             break
-        rz_new = apply_m()
+        rz_new = apply_m(first_red)
         beta = rz_new / rz
         rz = rz_new
-        _update_p(rows, beta, z, p, par)
+        _update_p(rows, beta, z, p, parallel=par)
     info = SolveInfo(it, res, converged, time.perf_counter() - t0, method, system.unknowns, len(system.levels))
     return x, info
 
@@ -1116,18 +888,21 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
 def rhs(system: PoissonSystem, u, v, w) -> np.ndarray:
     """b of eq. (2) as a padded vector."""
     b = system.zeros()
-    _rhs(system.fine.rows, system.fine.label, u, v, w, system.dx, b)
+    f = system.fine
+    _rhs(f.rows, f.label, u, v, w, system.dx, b, parallel=f.par)
     return b
 
 
 def add_body_force(system: PoissonSystem, q: np.ndarray, axis: int, dv: float) -> None:
     """q += dv (m/s) on the faces of the water cells of component ``axis`` (the faces the projection sets)."""
-    _add_to_water_faces(system.fine.rows, system.fine.label, q, int(axis), float(dv))
+    f = system.fine
+    _add_to_water_faces(f.rows, f.label, q, int(axis), float(dv), parallel=f.par)
 
 
 def apply_pressure(system: PoissonSystem, x: np.ndarray, u, v, w) -> None:
     """Eq. (1) in place on the faces of the water cells (solid faces set to 0)."""
-    _apply_pressure(system.fine.rows, system.fine.label, x, system.phi, system.dx, system.theta_min, u, v, w)
+    f = system.fine
+    _apply_pressure(f.rows, f.label, x, system.phi, system.dx, system.theta_min, u, v, w, parallel=f.par)
 
 
 @dataclass

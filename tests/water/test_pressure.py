@@ -174,7 +174,7 @@ def test_red_black_sweep_matches_a_numpy_gauss_seidel():
         m = wet & ((ii + jj + kk) % 2 == color)
         nb = sum(np.roll(want, s, axis=a) for a in range(3) for s in (-1, 1))
         want[m] = (b[m] + nb[m]) / f.diag[m]
-        P._rbgs(f.rows, f.diag, x, b, color)
+        P._rbgs(f.rows, f.diag, x, b, color, P.NO_SUM)
     np.testing.assert_allclose(x, want, rtol=1e-14, atol=1e-14)
 
 
@@ -299,3 +299,19 @@ def test_no_water_and_zero_rhs_return_at_once():
     assert info.iterations == 0 and info.converged
     with pytest.raises(ValueError):
         P.solve(system, system.zeros(), method="sor")
+
+
+def test_serial_and_threaded_builds_give_the_same_bits():
+    phi, dx = wavy_tank(20)
+    system = P.assemble(phi, dx)
+    b = P.rhs(system, *random_mac(phi.shape, 10))
+    xs = []
+    for par in (False, True):
+        for lev in system.levels:
+            lev.par = lev.band_par = par
+        xs.append(P.solve(system, b)[0])
+    assert np.array_equal(xs[0], xs[1])
+    # each build caches under its own name: Numba's disk cache does not key on the compile options
+    assert P._rbgs.serial.py_func.__qualname__ != P._rbgs.parallel.py_func.__qualname__
+    assert P._rbgs.serial.targetoptions.get("parallel") is not True
+    assert P._rbgs.parallel.targetoptions.get("parallel") is True
