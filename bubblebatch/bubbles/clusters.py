@@ -17,7 +17,7 @@ from ..jit import kernel
 LINK_FRACTION = 0.75
 
 
-@kernel
+@kernel(inline=True)
 def _find(parent, i):
     while parent[i] != i:
         parent[i] = parent[parent[i]]

@@ -15,7 +15,7 @@ from ..jit import kernel
 SUPPORT_PER_RADIUS = 4.0  # H_i = 4 r_i = twice the packing spacing 2 r_i
 
 
-@kernel
+@kernel(inline=True)
 def cubic_w(r, H):
     q = r / H
     if q >= 1.0:
@@ -27,7 +27,7 @@ def cubic_w(r, H):
     return s * 2.0 * t * t * t
 
 
-@kernel
+@kernel(inline=True)
 def cubic_dw(r, H):
     """dW/dr (<= 0); the gradient is cubic_dw(r, H) * (x_i - x_j) / r."""
     q = r / H
@@ -40,7 +40,7 @@ def cubic_dw(r, H):
     return -s * t * t
 
 
-@kernel
+@kernel(inline=True)
 def cohesion_shape(r, H):
     """Akinci et al. (2013) cohesion spline normalised to a peak of 1 at r = H/2.
 

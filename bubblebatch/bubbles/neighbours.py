@@ -27,7 +27,7 @@ class Neighbours:
         return self.indices[self.offsets[i]:self.offsets[i + 1]]
 
 
-@kernel
+@kernel(inline=True)
 def _bucket_of(cx, cy, cz, mask):
     h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
     return h & mask
