@@ -2,6 +2,7 @@
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+BENCH_STAMP := $(VENV)/.bench-installed
 PYTEST := $(PY) -m pytest
 
 .PHONY: setup demo test test-slow bench clean reference
@@ -20,7 +21,12 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(PYTEST) -q -m slow
 
-bench: $(STAMP)
+# The benchmarks' own extra (matplotlib for bench/out/*.png), pinned by constraints.txt; `make test` never needs it.
+$(BENCH_STAMP): $(STAMP) pyproject.toml constraints.txt
+	$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e ".[bench]"
+	@touch $@
+
+bench: $(BENCH_STAMP)
 	$(PY) -m bench
 
 clean:

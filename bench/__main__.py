@@ -13,4 +13,4 @@ names = sys.argv[1:] or sorted(m.name for m in pkgutil.iter_modules([str(Path(__
 for name in names:
     mod = importlib.import_module(f"bench.{name if name.startswith('bench_') else 'bench_' + name}")
     print(f"== {mod.__name__}", flush=True)
-    mod.main()
+    mod.main([])  # each bench's own defaults: sys.argv here holds the bench names, not its options
