@@ -381,21 +381,55 @@ def _check_scheme(scheme: str) -> str:
     return scheme
 
 
+def _with_air_above(q, u, v, w, dx, tiles, band, axis: int):
+    """The arrays of a scalar advection grown by one layer of cells above the top along ``axis``: φ's
+    air ghost there (levelset.open_top_ghost), the velocity continued from the top cells and faces,
+    the tile mask and the band's φ likewise."""
+    from .levelset import open_top_ghost
+
+    def grow(a, extra):
+        return np.ascontiguousarray(np.concatenate([a, extra], axis=axis))
+
+    def top(a):
+        return np.take(a, [a.shape[axis] - 1], axis=axis)
+
+    q2 = grow(q, open_top_ghost(q, dx, axis))
+    u2, v2, w2 = (grow(c, top(c)) for c in (u, v, w))
+    if tiles is not None:
+        mask = np.zeros(tile_shape(q2.shape), bool)
+        mask[tuple(slice(0, m) for m in np.shape(tiles))] = tiles
+        tiles = mask
+    if band is not None:
+        band = Band(grow(band.phi, open_top_ghost(band.phi, dx, axis)), band.near, band.reach)
+    return q2, u2, v2, w2, tiles, band
+
+
 def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,
-                  band: Band | None = None) -> np.ndarray:
+                  band: Band | None = None, air_above: int | None = None) -> np.ndarray:
     """Advect the cell-centred scalar ``q`` (nx, ny, nz) over ``dt`` seconds through the MAC velocity.
 
     ``scheme`` is "sl" (semi-Lagrangian, RK2 trace) or "bfecc" (with the min/max limiter). ``tiles`` is
     an optional boolean mask of shape ``tile_shape(q.shape)``; cells outside it keep their values, as do
     cells outside the optional ``band`` (cells with |band.phi| < band.near are advected). Returns a new
     array. The grid is uniform, so ``origin`` only names where it is; the traces run in index space.
+
+    ``air_above`` (an axis) makes the top of the box along it open to air for a level set ``q``:
+    departure points above the top cells read one layer of air (levelset.open_top_ghost) instead of the
+    top cells themselves. Sampling clamps to the outermost samples, which is right at a wall but turns
+    an open top into an inflow: water falling away from the top traces back above the box, reads its
+    own value and stays water (on shots/dam_break.toml, 41 % of the initial water came in that way).
     """
     _check_scheme(scheme)
     u, v, w, cells = _check_mac(u, v, w)
     q = np.ascontiguousarray(q, dtype=np.float64)
     if q.shape != cells:
         raise ValueError(f"scalar has shape {q.shape}, the MAC grid has {cells} cells")
-    return _Advector(u, v, w, dx, dt, cells, tiles, band).advect(q, CELL, scheme)
+    if air_above is None:
+        return _Advector(u, v, w, dx, dt, cells, tiles, band).advect(q, CELL, scheme)
+    a = int(air_above)
+    q2, u2, v2, w2, tiles2, band2 = _with_air_above(q, u, v, w, float(dx), tiles, band, a)
+    out = _Advector(u2, v2, w2, dx, dt, q2.shape, tiles2, band2).advect(q2, CELL, scheme)
+    return np.ascontiguousarray(np.take(out, np.arange(q.shape[a]), axis=a))
 
 
 def advect_velocity(u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,

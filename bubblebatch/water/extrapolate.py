@@ -10,6 +10,20 @@ faces of solid cells) keep the solid's zero normal velocity and never act as a s
 
 Only faces of the listed active tiles are visited (a face component is tiled by its low-side cell, the
 last tile also owning the boundary faces; see ``grid``).
+
+The averaged extension is not divergence-free: above a surface it continues the tangential components
+but not their normal derivative, so an air cell next to the water has a divergence of about
+-∂u_n/∂n of the water below it. φ is advected by the trilinear interpolant of the faces, which mixes
+those air faces into the water cells' interpolant, and the water then compresses or expands as it
+moves: measured on the 16³ slosh of tests/water/test_solver.py, dt ∫_{φ<0} ∇·u over 400 substeps was
+-6.7 % of the water, and the volume fell 17 % in 1000 substeps with PLS and BFECC. With ``band`` > 0
+the extension is then projected in a thin band of air (``DIV_FREE_BAND`` cells, Chebyshev, around the water): a
+Poisson problem in the band cells with the faces touching water, the walls and the solids fixed
+(Neumann) and p = 0 in the air beyond the band and above an open top (Dirichlet), solved by Jacobi-
+preconditioned CG. Every band cell is then divergence-free (to ``DIV_FREE_TOL`` of the largest
+divergence) and the water faces keep their projected values. Measured on the same slosh: ∫∇·u -1.1 %
+over 400 substeps, and the volume within 0.5 % over 1000. On the dam break (dx 0.01, PLS + BFECC, with
+the open-top fix of levelset.advect_phi_open_top) it costs about 3 % more of the water to thin sheets.
 """
 
 from __future__ import annotations
@@ -19,6 +33,8 @@ import math
 import numpy as np
 from numba import prange
 
+from scipy import ndimage
+
 from bubblebatch.jit import kernel
 
 from .grid import tile_range, tile_shape
@@ -26,6 +42,12 @@ from .grid import tile_range, tile_shape
 # codes of a face during extrapolation: FIXED is a solid face, UNKNOWN not yet reached, and a face
 # reached in layer L has code KNOWN + L (the water faces are layer 0)
 FIXED, UNKNOWN, KNOWN = -1, 0, 1
+
+DIV_FREE_BAND = 2  # air cells within this many cells (Chebyshev) of the water get a divergence-free extension
+DIV_FREE_TOL = 1e-6  # CG stops at max |div| <= tol * the largest band divergence before it (the pressure solve's default)
+DIV_FREE_MAX_ITERATIONS = 100
+# a band face's neighbour code in the band solve: a fixed face (wall, solid, water), or p = 0 beyond it
+_NB_FIXED, _NB_DIRICHLET = -2, -1
 
 
 @kernel
@@ -121,14 +143,175 @@ def _clear_unreached(q, code, nt, tiles):
                         q[i, j, k] = 0.0
 
 
+@kernel(parallel=True)
+def _band_setup(cells, bmap, phi, solid, use_solid, open_top, up, nbr, diag):
+    """For each band cell and each of its 6 faces (-x, +x, -y, +y, -z, +z): the band index of the cell
+    across it, _NB_DIRICHLET (air outside the band, or above an open top) or _NB_FIXED (a wall, a solid
+    or a water cell: the face keeps its value); ``diag`` counts the faces that are not fixed."""
+    nx, ny, nz = phi.shape
+    for c in prange(cells.shape[0]):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        d = 0.0
+        for e in range(6):
+            axis = e // 2
+            step = 1 if e % 2 == 1 else -1
+            a = i + step if axis == 0 else i
+            b = j + step if axis == 1 else j
+            q = k + step if axis == 2 else k
+            n = nx if axis == 0 else (ny if axis == 1 else nz)
+            m = a if axis == 0 else (b if axis == 1 else q)
+            code = _NB_FIXED
+            if m < 0 or m >= n:
+                if open_top and axis == up and step == 1:
+                    code = _NB_DIRICHLET
+            elif not (use_solid and solid[a, b, q]) and not phi[a, b, q] < 0.0:
+                t = bmap[a, b, q]
+                code = t if t >= 0 else _NB_DIRICHLET
+            nbr[c, e] = code
+            if code != _NB_FIXED:
+                d += 1.0
+        diag[c] = d
+
+
+@kernel(parallel=True)
+def _band_divergence(cells, u, v, w, out):
+    """out = -(∇·u) dx of each band cell (the right-hand side of the band's Poisson problem)."""
+    for c in prange(cells.shape[0]):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        out[c] = -(u[i + 1, j, k] - u[i, j, k] + v[i, j + 1, k] - v[i, j, k] + w[i, j, k + 1] - w[i, j, k])
+
+
+@kernel(parallel=True)
+def _band_apply(nbr, diag, x, out):
+    """out = A x: Σ over the free faces of (x_c - x_nb), x = 0 beyond the band."""
+    for c in prange(nbr.shape[0]):
+        s = diag[c] * x[c]
+        for e in range(6):
+            t = nbr[c, e]
+            if t >= 0:
+                s -= x[t]
+        out[c] = s
+
+
+@kernel(parallel=True)
+def _band_correct(cells, nbr, x, u, v, w):
+    """Subtract the gradient of the band's x from its free faces. A face between two band cells is
+    written by its low cell, a face to the Dirichlet air by its band cell: each face by one cell."""
+    for c in prange(cells.shape[0]):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        xc = x[c]
+        for e in range(6):
+            t = nbr[c, e]
+            if t == _NB_FIXED or (e % 2 == 0 and t >= 0):
+                continue
+            xn = x[t] if t >= 0 else 0.0
+            if e % 2 == 1:  # the high face: u_f -= x_nb - x_c
+                g = xn - xc
+                if e == 1:
+                    u[i + 1, j, k] -= g
+                elif e == 3:
+                    v[i, j + 1, k] -= g
+                else:
+                    w[i, j, k + 1] -= g
+            else:  # the low face, to the Dirichlet air: u_f -= x_c - 0
+                if e == 0:
+                    u[i, j, k] -= xc
+                elif e == 2:
+                    v[i, j, k] -= xc
+                else:
+                    w[i, j, k] -= xc
+
+
+def _band_cells(phi, solid, band: int):
+    """(n, 3) indices (C order) of the air cells within ``band`` cells (Chebyshev) of a water cell, and
+    the (nx, ny, nz) map of their band index (-1 elsewhere)."""
+    water = phi < 0.0
+    bmap = np.full(phi.shape, -1, np.int64)
+    if not water.any():
+        return np.zeros((0, 3), np.int64), bmap
+    lo = [max(int(np.flatnonzero(water.any(axis=tuple(b for b in range(3) if b != a)))[0]) - band, 0) for a in range(3)]
+    hi = [min(int(np.flatnonzero(water.any(axis=tuple(b for b in range(3) if b != a)))[-1]) + band + 1, phi.shape[a])
+          for a in range(3)]  # fmt: skip
+    box = tuple(slice(lo[a], hi[a]) for a in range(3))
+    near = ndimage.maximum_filter(water[box], size=2 * band + 1, mode="constant", cval=False)
+    sel = near & ~water[box]
+    if solid is not None:
+        sel &= ~solid[box]
+    cells = np.ascontiguousarray(np.argwhere(sel) + np.array(lo, np.int64), np.int64)
+    bmap[tuple(cells.T)] = np.arange(len(cells))
+    return cells, bmap
+
+
+def divergence_free_band(u, v, w, phi, band: int = DIV_FREE_BAND, *, solid=None, open_top: bool = True, up_axis: int = 1,
+                         tolerance: float = DIV_FREE_TOL, max_iterations: int = DIV_FREE_MAX_ITERATIONS) -> int:
+    """In place: remove the divergence of the air cells within ``band`` cells of the water by a pressure
+    projection confined to them (faces touching water, walls and ``solid`` fixed; p = 0 beyond the
+    band and above an open top). Returns the CG iterations. Serial sums of elementwise products, so
+    the bits do not depend on the thread count."""
+    phi = np.ascontiguousarray(phi, np.float64)
+    cells, bmap = _band_cells(phi, solid, int(band))
+    n = len(cells)
+    if n == 0:
+        return 0
+    use_solid = solid is not None
+    sol = np.ascontiguousarray(solid, np.bool_) if use_solid else np.zeros((1, 1, 1), np.bool_)
+    nbr = np.empty((n, 6), np.int64)
+    diag = np.empty(n)
+    _band_setup(cells, bmap, phi, sol, use_solid, bool(open_top), int(up_axis), nbr, diag)
+    # a face-connected piece of the band with no Dirichlet face (air enclosed by water, walls and
+    # solids) has a singular problem whose right-hand side is not in its range (the pocket's volume
+    # changes): it keeps the averaged extension
+    dirichlet = (nbr == _NB_DIRICHLET).any(axis=1)
+    if not dirichlet.all():
+        lab, _ = ndimage.label(bmap >= 0)
+        comp = lab[tuple(cells.T)]
+        open_comp = np.zeros(comp.max() + 1, bool)
+        open_comp[comp[dirichlet]] = True
+        closed = ~open_comp[comp]
+        nbr[closed] = _NB_FIXED
+        diag[closed] = 0.0
+    b = np.empty(n)
+    _band_divergence(cells, u, v, w, b)
+    free = diag > 0.0
+    b[~free] = 0.0  # a cell with every face fixed: nothing to correct
+    inv = np.where(free, 1.0 / np.where(free, diag, 1.0), 0.0)
+    stop = float(tolerance) * float(np.abs(b).max())
+    x = np.zeros(n)
+    if stop == 0.0:
+        return 0
+    r = b.copy()
+    z = r * inv
+    p = z.copy()
+    rz = float(np.sum(r * z))
+    ap = np.empty(n)
+    it = 0
+    while it < max_iterations and np.abs(r).max() > stop:
+        _band_apply(nbr, diag, p, ap)
+        pap = float(np.sum(p * ap))
+        if not pap > 0.0:
+            break
+        alpha = rz / pap
+        x += alpha * p
+        r -= alpha * ap
+        z = r * inv
+        rz_new = float(np.sum(r * z))
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+        it += 1
+    _band_correct(cells, nbr, x, u, v, w)
+    return it
+
+
 def layers_for(cfl: float, scheme: str) -> int:
     """Layers an advection step needs: its trace reaches cfl cells (BFECC traces three times), plus two."""
     return int(math.ceil(cfl * (3.0 if scheme == "bfecc" else 1.0))) + 2
 
 
 def extrapolate_velocity(u, v, w, phi, layers: int, tiles: np.ndarray | None = None, *, solid=None,
-                         open_top: bool = True, up_axis: int = 1) -> None:
-    """In place: extend the MAC velocity from the faces touching water (φ < 0) ``layers`` faces out.
+                         open_top: bool = True, up_axis: int = 1, band: int = 0) -> None:
+    """In place: extend the MAC velocity from the faces touching water (φ < 0) ``layers`` faces out,
+    then make it divergence-free in the air within ``band`` cells of the water (0: no projection;
+    ``DIV_FREE_BAND`` is the measured choice, see the module notes).
 
     ``tiles`` is the (n, 3) list of active tiles to visit (None: all). Wall faces (all six box sides,
     less the top if ``open_top``) and faces of ``solid`` cells are set to 0.
@@ -146,3 +329,5 @@ def extrapolate_velocity(u, v, w, phi, layers: int, tiles: np.ndarray | None = N
         for layer in range(1, int(layers) + 1):
             _layer(q, code, layer, nt, tiles)
         _clear_unreached(q, code, nt, tiles)
+    if band > 0:
+        divergence_free_band(u, v, w, phi, min(int(band), int(layers)), solid=solid, open_top=open_top, up_axis=up_axis)

@@ -287,8 +287,13 @@ class ParticleLevelSet:
 
     # -- the substep -------------------------------------------------------------------------------
 
-    def advect(self, u, v, w, dt: float) -> None:
-        """Move the particles through the MAC velocity (m/s) over ``dt`` seconds (TVD RK3)."""
+    def advect(self, u, v, w, dt: float, outflow_axis: int | None = None) -> None:
+        """Move the particles through the MAC velocity (m/s) over ``dt`` seconds (TVD RK3).
+
+        Positions stay inside the box; with ``outflow_axis`` (the up axis of an open top) the particles
+        that reach the top of the box along it leave the set instead of being held on the top face,
+        where a water particle would read as escaped and put water back into the top cells.
+        """
         if len(self) == 0:
             return
         _advect_particles(
@@ -296,6 +301,12 @@ class ParticleLevelSet:
             np.ascontiguousarray(w, dtype=np.float64), self.origin[0], self.origin[1], self.origin[2],
             1.0 / self.dx, float(dt), self._lo, self._hi,
         )  # fmt: skip
+        if outflow_axis is not None:
+            keep = self.positions[:, int(outflow_axis)] < self._hi[int(outflow_axis)]
+            if not keep.all():
+                self.positions = np.ascontiguousarray(self.positions[keep])
+                self.radii = self.radii[keep]
+                self.signs = self.signs[keep]
         self.substeps += 1
 
     def escaped(self, phi: np.ndarray) -> np.ndarray:

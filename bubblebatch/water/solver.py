@@ -3,10 +3,12 @@
 One substep of ``WaterSolver.step(dt)`` reads like the method (Enright, Marschner & Fedkiw 2002,
 "Animation and rendering of complex water surfaces"; Bridson 2015):
 
-    1. extrapolate     the (divergence-free) water velocity into the air, a few faces out
-                       (extrapolate.py)
-    2. advect          u and φ through that velocity, SL or BFECC (advect.py)
-    3. surface         the particle level set: advect the particles, correct φ, reseed (pls.py); or
+    1. extrapolate     the (divergence-free) water velocity into the air, a few faces out, and
+                       project it divergence-free in the air next to the water (extrapolate.py)
+    2. advect          u and φ through that velocity, SL or BFECC (advect.py); above an open top
+                       φ reads air
+    3. surface         the particle level set: advect the particles (those leaving by an open top
+                       are dropped), correct φ, reseed (pls.py); or
                        plain level set; φ is redistanced every ``redistance_interval`` substeps
     4. body force      u ← u - g dt ê_up on the faces of the new water cells
     5. project         ∇·u = 0 in the water, p = 0 on the surface (ghost fluid), u·n = 0 on the walls
@@ -36,7 +38,7 @@ from numba import prange
 from bubblebatch.jit import kernel
 
 from . import advect, levelset, pls, pressure, sampling
-from .extrapolate import extrapolate_velocity, layers_for
+from .extrapolate import DIV_FREE_BAND, extrapolate_velocity, layers_for
 from .grid import (
     MACGrid, active_tiles, cell_velocity, cfl_dt, fill_tiles, grid_shape, max_water_speed,
     tile_list, tile_shape,
@@ -286,20 +288,21 @@ class WaterSolver:
         u, v, w = self.grid.faces()
         # 1. velocity into the air, so the traces of step 2 that start near the surface read water
         extrapolate_velocity(u, v, w, self._phi, self._layers, tiles, solid=self.solid, open_top=s.open_top,
-                             up_axis=s.up_axis)
+                             up_axis=s.up_axis, band=DIV_FREE_BAND)
         t1 = time.perf_counter()
         clock["extrapolate"] = t1 - t0
         # 2. advection of the velocity and φ through the extrapolated velocity
         band_u, band_phi = self._advection_bands(dt)
         un, vn, wn = advect.advect_velocity(u, v, w, o, h, dt, s.advection, tiles=active, band=band_u)
-        phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi)
+        phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi,
+                                   air_above=s.up_axis if s.open_top else None)
         t2 = time.perf_counter()
         clock["advect"] = t2 - t1
         # 3. the surface: particle correction and periodic redistancing
         redist = s.redistance_interval > 0 and (self.steps + 1) % s.redistance_interval == 0
         escaped = 0
         if self.pls is not None:
-            self.pls.advect(u, v, w, dt)
+            self.pls.advect(u, v, w, dt, outflow_axis=s.up_axis if s.open_top else None)
             phi = self.pls.correct(phi, reinitialize=redist)
             escaped = self.pls.last_escaped
             self.pls.reseed(phi)

@@ -104,7 +104,7 @@ def test_max_dt_honours_the_cfl_number_and_stepping_with_it_stays_finite():
     assert ws.max_dt() < 0.1
 
 
-def slosh(steps, volume_tolerance=0.1, **kw):
+def slosh(steps, volume_tolerance=0.06, **kw):
     """A tilted surface released at rest: the kinetic energy never exceeds the potential energy the
     tilt holds above the flat rest state (the scheme only dissipates), and nothing goes non-finite."""
     s = tank_settings(16, **kw)
@@ -121,8 +121,9 @@ def slosh(steps, volume_tolerance=0.1, **kw):
         assert math.isfinite(ke) and all(np.isfinite(q).all() for q in (ws.u, ws.v, ws.w, ws.phi))
         assert ke <= 1.05 * available
     assert max(kes) > 0.2 * available  # it did slosh
-    # at 16³ (a wave of 2.5 cells) the surface loses water over a long run: measured over 1000 substeps
-    # 6 % with a plain level set and SL, 17 % with PLS and BFECC
+    # at 16³ (a wave of 2.5 cells) over 1000 substeps, measured: +4.3 % with a plain level set and SL,
+    # +0.4 % with PLS and BFECC (-6 % and -17 % before the air next to the water was made
+    # divergence-free, extrapolate.divergence_free_band)
     assert abs(vol - vol0) <= volume_tolerance * vol0
 
 
@@ -137,7 +138,7 @@ def test_sloshing_for_1000_substeps_stays_finite_and_below_the_initial_potential
 
 @pytest.mark.slow
 def test_sloshing_for_1000_substeps_with_the_particle_level_set_and_bfecc():
-    slosh(1000, volume_tolerance=0.2)
+    slosh(1000, volume_tolerance=0.02)
 
 
 def _state_equal(a, b):
