@@ -46,7 +46,10 @@ def kernel(fn=None, *, parallel: bool | str = False, inline: bool = False):
     has at least PARALLEL_MIN_ITEMS items, or as its ``parallel=`` keyword says (both give the same
     bits: each output row is computed by one iteration alone). ``inline=True`` inlines a serial helper
     into its callers in Numba's IR, so that a call with a constant argument compiles to code
-    specialised for that constant.
+    specialised for that constant (and loops over samples vectorise: the trilinear helpers cost a
+    third as much inlined). Numba's IR inliner is less tried than its compiler: inlining pls._clamp3
+    silently changed the particle seeding, and extrapolate._face_cells fails to compile inlined, so
+    only helpers whose callers are checked against a NumPy or brute-force reference are inlined.
     """
 
     def wrap(f):

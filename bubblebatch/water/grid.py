@@ -143,7 +143,7 @@ def cell_velocity(u, v, w) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------------
 
 
-@kernel
+@kernel(inline=True)
 def tile_range(t, nt, m):
     """Samples [lo, hi) of tile t (of nt) along an axis with m samples; the last tile takes the rest."""
     lo = t * 8

@@ -64,7 +64,7 @@ DISC = 0.5  # radius (cells) of the tangent-plane patch that each closest point 
 # ---------------------------------------------------------------------------------------------------
 
 
-@kernel
+@kernel(inline=True)
 def _diff(pm, p, pp, has_m, has_p):
     """Along one axis: the central difference (signed, for the normal), the squared slope (for |∇φ|),
     and the larger one-sided difference (signed, the normal's fallback). The squared slope is the mean
@@ -94,7 +94,7 @@ def _diff(pm, p, pp, has_m, has_p):
     return c, r2, m
 
 
-@kernel
+@kernel(inline=True)
 def _sphere_curvature(phi, i, j, k):
     """Half the mean-curvature sum div(∇φ/|∇φ|) at an interior cell, in 1/cells, clamped to
     [-KMAX, KMAX]: the curvature of the osculating sphere the closest point stands for."""
@@ -189,7 +189,7 @@ def _interface_points(phi, h, tol, d, cp, nrm):
                     nrm[i, j, k, 3] = _sphere_curvature(phi, i, j, k)
 
 
-@kernel
+@kernel(inline=True)
 def _patch_distance(i, j, k, qx, qy, qz, nx_, ny_, nz_, kap):
     """Distance from (i, j, k) to the surface patch at the closest point q: the cap of the osculating
     sphere of curvature ``kap`` through q with normal n (a plane for kap = 0) that lies within DISC
@@ -248,7 +248,7 @@ def _carry_points(cells, frozen, d0, cp0, n0, d1, cp1, n1):
             n1[i, j, k, e] = n0[sa, sb, sc, e]
 
 
-@kernel
+@kernel(inline=True)
 def _godunov(a, b, c):
     """Upwind solution of |∇d| = 1 (unit cells) given the smaller neighbour on each axis (Zhao 2005)."""
     if a > b:
@@ -507,7 +507,7 @@ def box_sdf(shape, origin, dx, lo, hi) -> np.ndarray:
     return outside + inside
 
 
-@kernel
+@kernel(inline=True)
 def _closest_on_triangle(p, a, b, c):
     """Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection, §5.1.5)."""
     ab = b - a
