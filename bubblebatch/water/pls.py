@@ -312,6 +312,7 @@ class ParticleLevelSet:
     def escaped(self, phi: np.ndarray) -> np.ndarray:
         """Indices of the particles on the wrong side of φ by more than their radius."""
         phi_p = self.phi_at(self._check_phi(phi), self.positions)
+        self._phi_p = phi_p  # φ at the particles, for adjust_radii when no correction follows
         return np.flatnonzero((self.signs * phi_p < 0.0) & (np.abs(phi_p) > self.radii))
 
     def correct_once(self, phi: np.ndarray) -> np.ndarray:
@@ -332,10 +333,13 @@ class ParticleLevelSet:
         _merge_plus_minus(phi_plus, phi_minus, out)
         return out
 
-    def adjust_radii(self, phi: np.ndarray) -> None:
-        """r_p = clamp(s_p φ(x_p), r_min, r_max) for the particles that have not escaped (Enright 2002)."""
+    def adjust_radii(self, phi: np.ndarray, phi_p: np.ndarray | None = None) -> None:
+        """r_p = clamp(s_p φ(x_p), r_min, r_max) for the particles that have not escaped (Enright 2002).
+        ``phi_p``: φ at the particles, if the caller has it."""
         h = self.dx
-        sp = self.signs * self.phi_at(self._check_phi(phi), self.positions)
+        if phi_p is None:
+            phi_p = self.phi_at(self._check_phi(phi), self.positions)
+        sp = self.signs * phi_p
         ok = sp >= 0.0
         self.radii = np.where(ok, np.clip(sp, self.params.r_min * h, self.params.r_max * h), self.radii)
 
@@ -351,7 +355,8 @@ class ParticleLevelSet:
         width = self.params.redistance_width * self.dx or None
         phi = redistance(phi, self.dx, width=width)
         phi = self.correct_once(phi)
-        self.adjust_radii(phi)
+        # no particle escaped the second time: φ is unchanged, and so is φ at the particles
+        self.adjust_radii(phi, self._phi_p if self.last_escaped == 0 else None)
         return phi
 
     def reseed(self, phi: np.ndarray, force: bool = False) -> bool:
