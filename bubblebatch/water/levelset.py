@@ -338,7 +338,9 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     # closest points over the band (or out to NEAR_CELLS without one), by Jacobi passes over the
     # cells that can get one
     reach = NEAR_CELLS if cap == np.inf else max(int(np.ceil(cap)), 1)
-    near = ndimage.binary_dilation(frozen, structure=np.ones((3, 3, 3), bool), iterations=reach)
+    # the cells within `reach` (Chebyshev) of an interface cell: a cube dilation, done as three 1-D
+    # max filters (``reach`` 3x3x3 dilations give the same set at ~10x the cost)
+    near = ndimage.maximum_filter(frozen, size=2 * reach + 1, mode="constant", cval=False)
     cells = np.flatnonzero(near).astype(np.int64)
     buf = (d.copy(), cp.copy(), nrm.copy())
     # reach passes give every cell of `near` a value; without a band its outer layers are the
