@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from bubblebatch.cli.main import cli
@@ -119,15 +120,25 @@ checkpoint_every = 2
 """
 
 
-def test_resume_is_bit_identical_with_the_water_solver_and_bubbles_riding_it(tmp_path):
+@pytest.mark.parametrize("collider", [False, True])
+def test_resume_is_bit_identical_with_the_water_solver_and_bubbles_riding_it(tmp_path, collider):
     from .conftest import write_shot
 
-    shot = write_shot(tmp_path, WATER_SHOT, "wet.toml")
+    text = WATER_SHOT
+    if collider:  # a block in the flow's way: solid to the water, and the bubbles slide along it
+        import trimesh
+
+        block = trimesh.creation.box(extents=(0.03, 0.06, 0.08))
+        block.apply_translation([0.11, 0.03, 0.04])
+        block.export(tmp_path / "block.stl")
+        text = text.replace("[[emitters]]", 'colliders = ["block.stl"]\n[[emitters]]', 1)
+    shot = write_shot(tmp_path, text, "wet.toml")
     run(["simulate", str(shot), "--out", str(tmp_path / "a"), "--frames", "1:5"])
     run(["simulate", str(shot), "--out", str(tmp_path / "b"), "--frames", "1:3"])
     run(["resume", str(tmp_path / "b"), "--frames", ":5"])
     a, b = final_state(tmp_path / "a"), final_state(tmp_path / "b")
     assert a.water and set(a.water) == set(b.water)
+    assert ("solid" in a.water) == collider
     for k in a.water:
         assert np.array_equal(a.water[k], b.water[k]), k
     for k in FIELDS:
