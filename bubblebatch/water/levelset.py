@@ -337,7 +337,7 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     frozen = d < np.inf
     # closest points over the band (or out to NEAR_CELLS without one), by Jacobi passes over the
     # cells that can get one
-    reach = NEAR_CELLS if cap == np.inf else max(int(np.ceil(cap)), 1)
+    reach = NEAR_CELLS if cap == np.inf else max(int(np.ceil(cap - 1e-9)), 1)  # 6 dx / dx may round above 6
     # the cells within `reach` (Chebyshev) of an interface cell: a cube dilation, done as three 1-D
     # max filters (``reach`` 3x3x3 dilations give the same set at ~10x the cost)
     near = ndimage.maximum_filter(frozen, size=2 * reach + 1, mode="constant", cval=False)
