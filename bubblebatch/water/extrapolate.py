@@ -44,7 +44,10 @@ from .grid import tile_range, tile_shape
 FIXED, UNKNOWN, KNOWN = -1, 0, 1
 
 DIV_FREE_BAND = 2  # air cells within this many cells (Chebyshev) of the water get a divergence-free extension
-DIV_FREE_TOL = 1e-6  # CG stops at max |div| <= tol * the largest band divergence before it (the pressure solve's default)
+# CG stops at max |div| <= tol * the largest band divergence before it. Measured on the 16³ slosh over
+# 1000 substeps: 1e-6, 1e-4 and 1e-3 keep the same volume (1.005, 1.007, 1.005 V0 with PLS and BFECC),
+# and 1e-3 takes 22 iterations a 64³ substep instead of 40.
+DIV_FREE_TOL = 1e-3
 DIV_FREE_MAX_ITERATIONS = 100
 # a band face's neighbour code in the band solve: a fixed face (wall, solid, water), or p = 0 beyond it
 _NB_FIXED, _NB_DIRICHLET = -2, -1

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from bubblebatch.water import advect
-from bubblebatch.water.extrapolate import DIV_FREE_BAND, extrapolate_velocity
+from bubblebatch.water.extrapolate import DIV_FREE_BAND, divergence_free_band, extrapolate_velocity
 from bubblebatch.water.grid import divergence
 from bubblebatch.water.levelset import box_sdf, initial_phi, sphere_sdf, water_volume
 from bubblebatch.water.pls import ParticleLevelSet
@@ -83,14 +83,18 @@ def test_the_extension_is_divergence_free_in_the_air_band_and_keeps_the_water_fa
     w = np.zeros((n, n, n + 1))
     plain = [q.copy() for q in (u, v, w)]
     extrapolate_velocity(*plain, phi, 5)
-    band = [q.copy() for q in (u, v, w)]
-    extrapolate_velocity(*band, phi, 5, band=DIV_FREE_BAND)
-    d_plain, d_band = divergence(*plain, dx), divergence(*band, dx)
+    band = [q.copy() for q in plain]
+    divergence_free_band(*band, phi, DIV_FREE_BAND, tolerance=1e-6)  # solved tight
+    default = [q.copy() for q in (u, v, w)]
+    extrapolate_velocity(*default, phi, 5, band=DIV_FREE_BAND)  # the solver's default tolerance
+    d_plain, d_band, d_default = divergence(*plain, dx), divergence(*band, dx), divergence(*default, dx)
     water = phi < 0
     air = (phi >= 0) & (phi < DIV_FREE_BAND * dx)
     air[0] = air[-1] = False  # next to the walls x = 0, 1 the water's own flow is not divergence-free
     assert np.abs(d_plain[air]).max() > 0.5 * a  # the averaged extension: -∂v/∂y of the water, lost
     assert np.abs(d_band[air]).max() <= 1e-5 * a
+    # DIV_FREE_TOL = 1e-3 of the largest band divergence (at the walls): measured 0.011 a here
+    assert np.abs(d_default[air]).max() <= 0.02 * a
     # the faces touching water are the water's
     for q0, q1, ax in zip(plain, band, range(3)):
         lo = np.take(np.pad(water, [(1, 1) if b == ax else (0, 0) for b in range(3)]), range(0, n + 1), axis=ax)
