@@ -58,9 +58,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.bench_enright import BAND_CELLS, CENTRE, RADIUS, enright_mac
+from bench.bench_enright import BAND_CELLS, CENTRE, RADIUS, enright_mac, surface_substep
 from bubblebatch.jit import set_threads
-from bubblebatch.water.advect import advect_scalar, tiles_covering
 from bubblebatch.water.levelset import redistance, sphere_sdf, water_volume
 from bubblebatch.water.pls import ParticleLevelSet, PLSParams
 
@@ -109,16 +108,9 @@ def substeps(n: int, scheme: str, surface: str, period: float = PERIOD, cfl: flo
     for step in range(steps):
         t0 = time.perf_counter()
         tr = math.cos(math.pi * (step + 0.5) * dt / period)  # midpoint velocity: second order in time
-        u, v, w = tr * ue, tr * ve, tr * we
-        tiles = tiles_covering(np.abs(phi) < width)
-        phi = advect_scalar(phi, u, v, w, origin, h, dt, scheme, tiles=tiles)
+        phi = surface_substep(phi, pls, (ue, ve, we), tr, origin, h, dt, scheme, width)
         if pls is not None:
-            pls.advect(u, v, w, dt)
-            phi = pls.correct(phi)
-            pls.reseed(phi)
             particles = max(particles, len(pls))
-        else:
-            phi = redistance(phi, h, width=width)
         substep_s.append(time.perf_counter() - t0)
         if step + 1 == steps // 2:
             v_half = water_volume(phi, h) / v0

@@ -63,6 +63,20 @@ def enright_mac(n: int, t: float = 0.0):
     return u, v, w
 
 
+def surface_substep(phi, pls, field, time_scale, origin, h, dt, scheme, width):
+    """One surface substep through Enright's field scaled by ``time_scale``: advect φ on the tiles of its
+    band, then the particle level set (advect, correct, reseed) or redistancing. Returns the new φ."""
+    u, v, w = (time_scale * q for q in field)
+    tiles = tiles_covering(np.abs(phi) < width)
+    phi = advect_scalar(phi, u, v, w, origin, h, dt, scheme, tiles=tiles)
+    if pls is None:
+        return redistance(phi, h, width=width)
+    pls.advect(u, v, w, dt)
+    phi = pls.correct(phi)
+    pls.reseed(phi)
+    return phi
+
+
 def run_ours(n: int, surface: str, scheme: str, cfl: float, per_cell: int, seed: int = 2002) -> dict:
     h = 1.0 / n
     origin = np.zeros(3)
@@ -77,19 +91,12 @@ def run_ours(n: int, surface: str, scheme: str, cfl: float, per_cell: int, seed:
         pls = ParticleLevelSet.seeded(phi, origin, h, seed, PLSParams(per_cell=per_cell, redistance_width=BAND_CELLS))
     ratios = {}
     particles = 0
-    ue, ve, we = enright_mac(n)
+    field = enright_mac(n)
     for step in range(steps):
         tr = math.cos(math.pi * (step + 0.5) * dt / PERIOD)  # midpoint velocity: second order in time
-        u, v, w = tr * ue, tr * ve, tr * we
-        tiles = tiles_covering(np.abs(phi) < width)
-        phi = advect_scalar(phi, u, v, w, origin, h, dt, scheme, tiles=tiles)
+        phi = surface_substep(phi, pls, field, tr, origin, h, dt, scheme, width)
         if pls is not None:
-            pls.advect(u, v, w, dt)
-            phi = pls.correct(phi)
-            pls.reseed(phi)
             particles = max(particles, len(pls))
-        else:
-            phi = redistance(phi, h, width=width)
         if step + 1 in (steps // 2, steps):
             ratios[f"{(step + 1) * dt:.1f}"] = water_volume(phi, h) / v0
     return {
