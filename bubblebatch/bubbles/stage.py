@@ -59,7 +59,7 @@ class _FrameCounters:
 class BubbleStage:
     name = "bubbles"
 
-    def __init__(self, cfg: dict, water: WaterField, subcycle: bool = False):
+    def __init__(self, cfg: dict, water: WaterField, subcycle: bool = False, colliders: Colliders | None = None):
         self.cfg = cfg
         self.b = cfg["bubbles"]
         self.w = cfg["water"]
@@ -70,7 +70,8 @@ class BubbleStage:
         self.lo = np.asarray(cfg["domain"]["min"], float)
         self.hi = np.asarray(cfg["domain"]["max"], float)
         self.emitters = [emit.Emitter.from_spec(e) for e in cfg["emitters"]]
-        colliders = Colliders.from_shot(cfg)
+        if colliders is None:  # built here unless the stage plan built them once for every stage
+            colliders = Colliders.from_shot(cfg)
         self.contact = None
         if colliders is not None:
             from .collide import ColliderContact  # compiled only for a shot with colliders

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..model.colliders import Colliders
 from ..model.water_field import StillWater, WaterField
 
 
@@ -70,15 +71,16 @@ def build_stages(cfg: dict, plan: list[PlanEntry], state) -> list:
     stages = []
     runs = {e.stage for e in plan if e.runs}
     water: WaterField = water_field(cfg)
+    colliders = Colliders.from_shot(cfg)  # once, for both stages
     if "water" in runs:
         from ..water.stage import WaterStage  # imported only when planned: no compile otherwise
 
-        water = WaterStage(cfg, state)
+        water = WaterStage(cfg, state, colliders)
         stages.append(water)
     if "bubbles" in runs:
         from ..bubbles.stage import BubbleStage
 
-        bubbles = BubbleStage(cfg, water, subcycle="water" in runs)
+        bubbles = BubbleStage(cfg, water, subcycle="water" in runs, colliders=colliders)
         stages.append(bubbles)
         if "water" in runs and cfg["bubbles"]["two_way"]:
             water.coupling_source = bubbles

@@ -30,7 +30,7 @@ def water_settings(cfg: dict) -> WaterSettings:
 class WaterStage:
     name = "water"
 
-    def __init__(self, cfg: dict, state: SimState):
+    def __init__(self, cfg: dict, state: SimState, colliders: Colliders | None = None):
         self.settings = water_settings(cfg)
         w = cfg["water"]
         if state.water:
@@ -40,7 +40,8 @@ class WaterStage:
             phi = initial_phi(st.shape, st.origin, st.dx, st.up_axis, fill_level=w["fill_level"],
                               boxes=[tuple(map(tuple, b)) for b in w["boxes"]],
                               spheres=[(tuple(s[:3]), s[3]) for s in w["spheres"]], meshes=list(w["meshes"]))
-            colliders = Colliders.from_shot(cfg)
+            if colliders is None:
+                colliders = Colliders.from_shot(cfg)
             solid = None
             if colliders is not None:
                 phi, solid = colliders.cut_water(phi), colliders.solid_cells()
