@@ -1,21 +1,47 @@
 """The one place where Numba options are set.
 
 Every compiled kernel in the package is declared with :func:`kernel` so that caching (compile time
-counts: kernels are cached on disk next to their module) and floating-point policy are uniform.
+counts: kernels are cached on disk) and floating-point policy are uniform.
+
+Numba notices a change to a cached kernel's own source file only, not to a helper it calls or inlines
+from another module (a new trilinear weight in sampling.py would leave pls.py's kernels running the
+old one). So the cache lives in a folder per state of the package's sources,
+``$XDG_CACHE_HOME/bubblebatch/numba/<sha256 of the sources>`` (``~/.cache`` without it), unless
+``NUMBA_CACHE_DIR`` is set. Spawned processes inherit the setting.
 ``fastmath`` stays off: results must be bit-reproducible from run to run and between a resumed and an
 uninterrupted run. A test fails on ``njit``/``jit`` written anywhere else.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 import types
+from pathlib import Path
 
 import numba
+
+
+def source_stamp(root: Path | None = None) -> str:
+    """The first 16 hex digits of a SHA-256 over a package's Python sources (names and contents);
+    this package's by default."""
+    root = Path(__file__).resolve().parent if root is None else Path(root)
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
 
 # Threading layer: OpenMP first, then Numba's own workqueue. Debian's TBB (2021.8) made each parallel
 # launch slower and slower (9 us -> 510 us over 5000 calls) and leaked ~14 MB per 1000 calls here.
 # Results do not depend on the layer: every kernel's output is the same whatever the thread count.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+# Both settings go through the environment, so that Numba's reloads of its configuration keep them.
+os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    _base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "bubblebatch" / "numba"
+    os.environ["NUMBA_CACHE_DIR"] = str(_base / source_stamp())
+numba.config.reload_config()
+
 
 _OPTIONS = dict(cache=True, fastmath=False, nogil=True, error_model="numpy")
 

@@ -36,3 +36,25 @@ def test_the_serial_and_threaded_builds_of_an_auto_kernel_have_their_own_cache_e
                 assert obj.serial.targetoptions.get("parallel") is not True
                 assert obj.parallel.targetoptions.get("parallel") is True
     assert seen >= 10
+
+
+def test_compiled_kernels_are_cached_per_state_of_the_sources(tmp_path):
+    """Numba invalidates a cached kernel when its own file changes, not when a helper it inlines from
+    another module does; the cache folder is named after a hash of all the sources instead."""
+    import os
+    import shutil
+
+    import numba
+
+    from bubblebatch import jit
+
+    pkg = Path(__file__).parents[1] / "bubblebatch"
+    copy = tmp_path / "bubblebatch"
+    shutil.copytree(pkg, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = jit.source_stamp(copy)
+    assert before == jit.source_stamp(pkg)
+    helper = copy / "water" / "sampling.py"
+    helper.write_text(helper.read_text() + "\n# a change in a helper module\n")
+    assert jit.source_stamp(copy) != before
+    if "bubblebatch/numba" in os.environ["NUMBA_CACHE_DIR"]:  # not set by the user
+        assert numba.config.CACHE_DIR.endswith(jit.source_stamp())
