@@ -38,11 +38,11 @@ from scipy import ndimage
 
 from bubblebatch.jit import kernel
 
+from .grid import TILE, tile_shape
 from .sampling import (
     CELL, U_FACE, V_FACE, W_FACE, trilerp, trilerp_minmax, velocity_at_index, velocity_at_sample,
 )  # fmt: skip
 
-TILE = 8
 SCHEMES = ("sl", "bfecc")
 
 
@@ -102,7 +102,7 @@ def needed(phi, kind, sel, limit, i, j, k):
 def _tile_of(m, nt):
     """The tile (along one axis) that owns sample m: the tile of its low-side cell, the last tile also
     owning the boundary face."""
-    return min(m // 8, nt - 1)
+    return min(m // TILE, nt - 1)
 
 
 # One row of samples (i, j, k0..k1) of each pass. Inlined into the drivers below once per sample grid
@@ -275,11 +275,6 @@ def pass_rows(shape, tile_masks, phi, kind: int, sel: int, limits) -> list[np.nd
 # ---------------------------------------------------------------------------------------------------
 
 
-def tile_shape(cell_shape) -> tuple[int, int, int]:
-    """Number of TILE^3 tiles along each axis of a grid of ``cell_shape`` cells."""
-    return tuple(-(-int(n) // TILE) for n in cell_shape)
-
-
 def tiles_covering(cell_mask: np.ndarray) -> np.ndarray:
     """Boolean tile mask: the tiles that contain at least one True cell of ``cell_mask`` (nx, ny, nz)."""
     cell_mask = np.asarray(cell_mask, dtype=bool)
@@ -297,11 +292,6 @@ def _dilated(mask: np.ndarray, nt, dilate: int) -> np.ndarray:
     if dilate:
         mask = ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3), bool), iterations=dilate)
     return mask
-
-
-def _tile_list(mask: np.ndarray | None, nt, dilate: int = 0) -> np.ndarray:
-    mask = np.ones(nt, dtype=bool) if mask is None else _dilated(mask, nt, dilate)
-    return np.ascontiguousarray(np.argwhere(mask), dtype=np.int64)
 
 
 def _check_mac(u, v, w):
