@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bubblebatch.bubbles import clusters, emit
+from bubblebatch.bubbles import clusters
 from bubblebatch.bubbles.neighbours import find_neighbours
 from bubblebatch.bubbles.stage import BubbleStage
-from bubblebatch.model.particles import AirParticles
-from bubblebatch.model.state import Clock, SimState
 from bubblebatch.model.water_field import StillWater
 from bubblebatch.shot.load import parse_shot_text
+
+from .conftest import advance, packed_bubbles
 
 TANK = """
 [domain]
@@ -31,28 +31,7 @@ REFERENCE = Path(__file__).parents[2] / "shared" / "reference" / "bubble_rise.cs
 
 def bubbles_at(centres, diameters_mm, overrides=()):
     cfg = parse_shot_text(TANK, Path("/tmp/t.toml"), list(overrides)).cfg
-    parts = []
-    for i, (c, d) in enumerate(zip(centres, diameters_mm)):
-        x, v, r, vol = emit.pack_bubble(c, d * 1e-3, [0, 0, 0], cfg["bubbles"]["particle_radius"],
-                                        cfg["bubbles"]["min_particles"])
-        parts.append((x, v, r, vol, np.full(len(x), i)))
-    cat = lambda k: np.concatenate([p[k] for p in parts])  # noqa: E731
-    n = len(cat(0))
-    state = SimState(Clock(0, 0.0), AirParticles({"x": cat(0), "v": cat(1), "radius": cat(2), "volume": cat(3),
-                                                  "pid": np.arange(n), "bubble": cat(4), "birth": np.zeros(n)}),
-                     next_pid=n, next_bubble=len(parts))
-    return state, BubbleStage(cfg, StillWater(1, 0.39, []))
-
-
-def advance(state, stage, seconds):
-    t = 0.0
-    while t < seconds - 1e-12:
-        stage.prepare(state)
-        dt = min(stage.max_dt(state), seconds - t, 1 / 240)
-        stage.step(state, dt)
-        t += dt
-        state.clock.substep += 1
-        state.clock.time = t
+    return packed_bubbles(cfg, centres, diameters_mm), BubbleStage(cfg, StillWater(1, 0.39, []))
 
 
 def shape(state):

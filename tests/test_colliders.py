@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import trimesh
 
-from bubblebatch.bubbles import emit
 from bubblebatch.bubbles.stage import BubbleStage
 from bubblebatch.model.colliders import Colliders
 from bubblebatch.model.particles import AirParticles
@@ -20,6 +19,8 @@ from bubblebatch.shot.errors import ShotError
 from bubblebatch.shot.load import parse_shot_text
 from bubblebatch.water.grid import divergence
 from bubblebatch.water.sampling import sample_cell
+
+from .conftest import advance, packed_bubbles
 
 TILT_DEG = 25.0
 
@@ -47,30 +48,6 @@ colliders = ["{mesh}"]
 """
 
 
-def one_bubble(cfg, centre, d_mm):
-    x, v, r, vol = emit.pack_bubble(centre, d_mm * 1e-3, [0, 0, 0], cfg["bubbles"]["particle_radius"],
-                                    cfg["bubbles"]["min_particles"])
-    n = len(x)
-    return SimState(Clock(0, 0.0), AirParticles({"x": x, "v": v, "radius": r, "volume": vol, "pid": np.arange(n),
-                                                 "bubble": np.zeros(n, np.int64), "birth": np.zeros(n)}),
-                    next_pid=n, next_bubble=1)
-
-
-def run(state, stage, seconds, every):
-    """Advance; yield the state every ``every`` seconds."""
-    t, mark = 0.0, every
-    while t < seconds - 1e-12:
-        stage.prepare(state)
-        dt = min(stage.max_dt(state), seconds - t, 1 / 240)
-        stage.step(state, dt)
-        t += dt
-        state.clock.substep += 1
-        state.clock.time = t
-        if t >= mark - 1e-12:
-            mark += every
-            yield t
-
-
 @pytest.mark.parametrize("with_collider", [True, False])
 def test_a_bubble_under_a_tilted_plate_slides_up_the_slope_and_never_enters_it(tmp_path, with_collider):
     text = tank(tmp_path)
@@ -78,10 +55,11 @@ def test_a_bubble_under_a_tilted_plate_slides_up_the_slope_and_never_enters_it(t
         text = text.replace("colliders =", "# colliders =")
     cfg = parse_shot_text(text, tmp_path / "t.toml", []).cfg
     stage = BubbleStage(cfg, StillWater(1, 0.31, []))
-    state = one_bubble(cfg, (0.0, 0.09, 0.0), 6.0)
+    state = packed_bubbles(cfg, [(0.0, 0.09, 0.0)], [6.0])
     plate = Colliders.from_shot(parse_shot_text(tank(tmp_path), tmp_path / "t.toml", []).cfg)
     deepest, track = np.inf, []
-    for _ in run(state, stage, 0.8, 0.02):
+    for _ in range(40):  # 0.8 s, looked at every 0.02 s
+        advance(state, stage, 0.02)
         p = state.particles
         deepest = min(deepest, float(sample_cell(plate.phi, plate.origin, plate.dx, p.x).min()))
         track.append(p.x.mean(axis=0))
