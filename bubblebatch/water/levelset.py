@@ -216,36 +216,52 @@ def _patch_distance(i, j, k, qx, qy, qz, nx_, ny_, nz_, kap):
 
 
 @kernel(parallel=True)
-def _carry_points(cells, frozen, d0, cp0, n0, d1, cp1, n1):
+def _carry_points(cells, frozen, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
     """One Jacobi pass over ``cells`` (flat indices): each takes the nearest surface patch offered by
     its 26 neighbours (closest-point propagation, Tsai 2002). Reads (d0, cp0, n0), writes (d1, cp1,
-    n1) at its own cell only, so the bits do not depend on the thread count."""
+    n1) at its own cell only, so the bits do not depend on the thread count.
+
+    ``moved0`` marks the cells whose patch changed in the previous pass (all, before the first); a
+    cell none of whose 27 neighbours moved would recompute what it already holds, and is skipped. The
+    two buffers then already agree at that cell (it did not move either), so nothing is written.
+    ``moved1`` gets this pass's marks.
+    """
     nx, ny, nz = d0.shape
     for q in prange(cells.shape[0]):
         flat = cells[q]
         i = flat // (ny * nz)
         j = (flat // nz) % ny
         k = flat % nz
+        moved1[i, j, k] = False
+        if frozen[i, j, k]:
+            continue
+        stale = True
+        for a in range(max(i - 1, 0), min(i + 2, nx)):
+            for b in range(max(j - 1, 0), min(j + 2, ny)):
+                for c in range(max(k - 1, 0), min(k + 2, nz)):
+                    stale = stale and not moved0[a, b, c]
+        if stale:
+            continue
         best = d0[i, j, k]
         sa, sb, sc = i, j, k
-        if not frozen[i, j, k]:
-            for a in range(max(i - 1, 0), min(i + 2, nx)):
-                for b in range(max(j - 1, 0), min(j + 2, ny)):
-                    for c in range(max(k - 1, 0), min(k + 2, nz)):
-                        if d0[a, b, c] == np.inf:
-                            continue
-                        r = _patch_distance(
-                            i, j, k, cp0[a, b, c, 0], cp0[a, b, c, 1], cp0[a, b, c, 2],
-                            n0[a, b, c, 0], n0[a, b, c, 1], n0[a, b, c, 2], n0[a, b, c, 3],
-                        )  # fmt: skip
-                        if r < best:
-                            best = r
-                            sa, sb, sc = a, b, c
+        for a in range(max(i - 1, 0), min(i + 2, nx)):
+            for b in range(max(j - 1, 0), min(j + 2, ny)):
+                for c in range(max(k - 1, 0), min(k + 2, nz)):
+                    if d0[a, b, c] == np.inf:
+                        continue
+                    r = _patch_distance(
+                        i, j, k, cp0[a, b, c, 0], cp0[a, b, c, 1], cp0[a, b, c, 2],
+                        n0[a, b, c, 0], n0[a, b, c, 1], n0[a, b, c, 2], n0[a, b, c, 3],
+                    )  # fmt: skip
+                    if r < best:
+                        best = r
+                        sa, sb, sc = a, b, c
         d1[i, j, k] = best
         for e in range(3):
             cp1[i, j, k, e] = cp0[sa, sb, sc, e]
         for e in range(4):
             n1[i, j, k, e] = n0[sa, sb, sc, e]
+        moved1[i, j, k] = sa != i or sb != j or sc != k
 
 
 @kernel(inline=True)
@@ -342,14 +358,19 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     # max filters (``reach`` 3x3x3 dilations give the same set at ~10x the cost)
     near = ndimage.maximum_filter(frozen, size=2 * reach + 1, mode="constant", cval=False)
     cells = np.flatnonzero(near).astype(np.int64)
-    buf = (d.copy(), cp.copy(), nrm.copy())
+    buf = (d.copy(), cp.copy(), nrm.copy(), np.zeros(phi.shape, np.bool_))
+    state = (d, cp, nrm, near.copy())  # before the first pass every cell counts as moved
     # reach passes give every cell of `near` a value; without a band its outer layers are the
     # boundary of the sweeping below, so two more passes let them find their best closest point
     for _ in range(reach if cap < np.inf else reach + 2):
-        _carry_points(cells, frozen, d, cp, nrm, *buf)
-        (d, cp, nrm), buf = buf, (d, cp, nrm)
-    if cap > reach - 1:
-        # beyond: first-order fast sweeping from the near band (accuracy matters less out there)
+        _carry_points(cells, frozen, *state, *buf)
+        state, buf = buf, state
+    d = state[0]
+    if cap > reach + 0.5:
+        # beyond: first-order fast sweeping from the near band (accuracy matters less out there). Not
+        # needed with a band (reach = ceil(cap)): the surface lies in cubes whose corners are all
+        # interface cells, so a cell more than `reach` cells (Chebyshev) from every interface cell is
+        # more than reach + 1/2 > cap from the surface, and is capped anyway
         fixed = near & (d < np.inf)
         for _ in range(max_rounds):
             if _sweep(d, fixed, cap) <= 1e-12:

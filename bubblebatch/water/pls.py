@@ -93,6 +93,16 @@ def _advect_particles(x, u, v, w, ox, oy, oz, inv_dx, dt, lo, hi):
         x[p, 2] = z3
 
 
+@kernel(parallel=True)
+def _phi_and_escaped(phi, cx, cy, cz, inv_dx, x, sign, radius, phi_p, escaped):
+    """φ at each particle (trilinear, (cx, cy, cz) the world position of cell centre (0, 0, 0)) and
+    whether it has escaped: on the wrong side of φ by more than its radius (Enright 2002)."""
+    for p in prange(x.shape[0]):
+        f = trilerp(phi, (x[p, 0] - cx) * inv_dx, (x[p, 1] - cy) * inv_dx, (x[p, 2] - cz) * inv_dx)
+        phi_p[p] = f
+        escaped[p] = sign[p] * f < 0.0 and abs(f) > radius[p]
+
+
 @kernel
 def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plus, phi_minus):
     """Fold the spheres of the escaped particles into φ+ and φ- on their 8 surrounding cell centres.
@@ -311,9 +321,14 @@ class ParticleLevelSet:
 
     def escaped(self, phi: np.ndarray) -> np.ndarray:
         """Indices of the particles on the wrong side of φ by more than their radius."""
-        phi_p = self.phi_at(self._check_phi(phi), self.positions)
+        phi = self._check_phi(phi)
+        n = len(self)
+        phi_p = np.empty(n)
+        flags = np.empty(n, np.bool_)
+        c = self._centre0
+        _phi_and_escaped(phi, c[0], c[1], c[2], 1.0 / self.dx, self.positions, self.signs, self.radii, phi_p, flags)
         self._phi_p = phi_p  # φ at the particles, for adjust_radii when no correction follows
-        return np.flatnonzero((self.signs * phi_p < 0.0) & (np.abs(phi_p) > self.radii))
+        return np.flatnonzero(flags)
 
     def correct_once(self, phi: np.ndarray) -> np.ndarray:
         """One error correction of φ by the escaped particles' spheres; returns a new φ."""
