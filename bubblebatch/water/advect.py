@@ -217,30 +217,32 @@ def _level(tile_masks, nt, phi, kind, sel, limits, i, j, k):
 
 
 @kernel(parallel=True)
-def _count_runs(shape, tile_masks, nt, phi, kind, sel, limits, counts):
-    """counts[p, i]: the runs along k of pass p's samples in slab i."""
+def _count_runs(shape, tile_masks, nt, phi, kind, sel, limits, levels, counts):
+    """levels[i, j, k]: the first pass that holds sample (i, j, k) (``_level``); counts[p, i]: the runs
+    along k of pass p's samples in slab i."""
     npass = limits.shape[0]
     for i in prange(shape[0]):
         for j in range(shape[1]):
             prev = npass
             for k in range(shape[2]):
                 lev = _level(tile_masks, nt, phi, kind, sel, limits, i, j, k)
+                levels[i, j, k] = lev
                 for p in range(lev, prev):
                     counts[p, i] += 1  # a run of pass p starts here
                 prev = lev
 
 
 @kernel(parallel=True)
-def _fill_runs(shape, tile_masks, nt, phi, kind, sel, limits, offsets, rows):
+def _fill_runs(levels, npass, offsets, rows):
     """rows[p][offsets[p, i]...]: the runs (i, j, k0, k1) of pass p in slab i, in C order."""
-    npass = limits.shape[0]
-    for i in prange(shape[0]):
+    nx, ny, nz = levels.shape
+    for i in prange(nx):
         r = offsets[:, i].copy()
         start = np.empty(npass, np.int64)
-        for j in range(shape[1]):
+        for j in range(ny):
             prev = npass
-            for k in range(shape[2] + 1):
-                lev = _level(tile_masks, nt, phi, kind, sel, limits, i, j, k) if k < shape[2] else npass
+            for k in range(nz + 1):
+                lev = levels[i, j, k] if k < nz else npass
                 for p in range(lev, prev):
                     start[p] = k  # runs of passes lev..prev-1 open
                 for p in range(prev, lev):
@@ -262,11 +264,12 @@ def pass_rows(shape, tile_masks, phi, kind: int, sel: int, limits) -> list[np.nd
     limits = np.ascontiguousarray(limits, np.float64)
     npass = len(limits)
     counts = np.zeros((npass, shape[0]), np.int64)
-    _count_runs(shape, masks, nt, phi, kind, sel, limits, counts)
+    levels = np.empty(tuple(shape), np.int8)
+    _count_runs(shape, masks, nt, phi, kind, sel, limits, levels, counts)
     offsets = np.zeros_like(counts)
     np.cumsum(counts[:, :-1], axis=1, out=offsets[:, 1:])
     rows = np.empty((npass, int(counts.sum(axis=1).max(initial=0)), 4), np.int64)
-    _fill_runs(shape, masks, nt, phi, kind, sel, limits, offsets, rows)
+    _fill_runs(levels, np.int64(npass), offsets, rows)
     return [rows[p, : counts[p].sum()] for p in range(npass)]
 
 

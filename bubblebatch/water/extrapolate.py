@@ -184,16 +184,46 @@ def _band_divergence(cells, u, v, w, out):
         out[c] = -(u[i + 1, j, k] - u[i, j, k] + v[i, j + 1, k] - v[i, j, k] + w[i, j, k + 1] - w[i, j, k])
 
 
-@kernel(parallel=True)
-def _band_apply(nbr, diag, x, out):
-    """out = A x: Σ over the free faces of (x_c - x_nb), x = 0 beyond the band."""
-    for c in prange(nbr.shape[0]):
-        s = diag[c] * x[c]
-        for e in range(6):
-            t = nbr[c, e]
-            if t >= 0:
-                s -= x[t]
-        out[c] = s
+@kernel
+def _band_pcg(nbr, diag, inv, b, stop, max_iterations, x):
+    """Jacobi-preconditioned CG for A x = b until ||r||∞ <= stop; x starts at 0.
+    Serial (the band is a few thousand cells), so its sums do not depend on the thread count. Returns
+    the iterations."""
+    n = b.shape[0]
+    r = b.copy()
+    z = r * inv
+    p = z.copy()
+    ap = np.empty(n)
+    rz = 0.0
+    for c in range(n):
+        rz += r[c] * z[c]
+    it = 0
+    while it < max_iterations and np.abs(r).max() > stop:
+        pap = 0.0
+        for c in range(n):
+            # (A p)_c: Σ over the free faces of (p_c - p_nb), p = 0 beyond the band
+            s = diag[c] * p[c]
+            for e in range(6):
+                t = nbr[c, e]
+                if t >= 0:
+                    s -= p[t]
+            ap[c] = s
+            pap += p[c] * s
+        if not pap > 0.0:
+            break
+        alpha = rz / pap
+        rz_new = 0.0
+        for c in range(n):
+            x[c] += alpha * p[c]
+            r[c] -= alpha * ap[c]
+            z[c] = r[c] * inv[c]
+            rz_new += r[c] * z[c]
+        beta = rz_new / rz
+        for c in range(n):
+            p[c] = z[c] + beta * p[c]
+        rz = rz_new
+        it += 1
+    return it
 
 
 @kernel(parallel=True)
@@ -266,8 +296,10 @@ def divergence_free_band(u, v, w, phi, band: int = DIV_FREE_BAND, *, solid=None,
     # changes): it keeps the averaged extension
     dirichlet = (nbr == _NB_DIRICHLET).any(axis=1)
     if not dirichlet.all():
-        lab, _ = ndimage.label(bmap >= 0)
-        comp = lab[tuple(cells.T)]
+        lo = cells.min(axis=0)
+        box = tuple(slice(a, b + 1) for a, b in zip(lo, cells.max(axis=0)))
+        lab, _ = ndimage.label(bmap[box] >= 0)  # within the band's bounding box: the same pieces
+        comp = lab[tuple((cells - lo).T)]
         open_comp = np.zeros(comp.max() + 1, bool)
         open_comp[comp[dirichlet]] = True
         closed = ~open_comp[comp]
@@ -282,25 +314,7 @@ def divergence_free_band(u, v, w, phi, band: int = DIV_FREE_BAND, *, solid=None,
     x = np.zeros(n)
     if stop == 0.0:
         return 0
-    r = b.copy()
-    z = r * inv
-    p = z.copy()
-    rz = float(np.sum(r * z))
-    ap = np.empty(n)
-    it = 0
-    while it < max_iterations and np.abs(r).max() > stop:
-        _band_apply(nbr, diag, p, ap)
-        pap = float(np.sum(p * ap))
-        if not pap > 0.0:
-            break
-        alpha = rz / pap
-        x += alpha * p
-        r -= alpha * ap
-        z = r * inv
-        rz_new = float(np.sum(r * z))
-        p = z + (rz_new / rz) * p
-        rz = rz_new
-        it += 1
+    it = _band_pcg(nbr, diag, inv, b, stop, int(max_iterations), x)
     _band_correct(cells, nbr, x, u, v, w)
     return it
 

@@ -120,26 +120,28 @@ def _sphere_curvature(phi, i, j, k):
 
 
 @kernel(parallel=True)
-def _interface_points(phi, h, tol, d, cp, nrm):
+def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
     """Cells with any of their 26 neighbours of the other sign (or φ = 0) get d = |φ| / |∇φ| (in
     cells; the sub-cell fix of Russo & Smereka 2000), or d = |φ| unchanged where |∇φ| is within ``tol`` of 1
     (already a distance: redistancing it again must not move it), the closest point cp = x - d n
-    (index space) and the unit normal n = ∇φ / |∇φ|; all other cells get d = +inf."""
+    (index space) and the unit normal n = ∇φ / |∇φ|; all other cells get d = +inf (and cp, nrm are
+    left as they were: nothing reads them where d is inf). Written to both (d, cp, nrm) and (d2, cp2,
+    nrm2), the two buffers of the closest-point passes."""
     nx, ny, nz = phi.shape
     for i in prange(nx):
         for j in range(ny):
             for k in range(nz):
                 p = phi[i, j, k]
                 d[i, j, k] = np.inf
-                cp[i, j, k, 0] = i
-                cp[i, j, k, 1] = j
-                cp[i, j, k, 2] = k
-                nrm[i, j, k, 0] = 0.0
-                nrm[i, j, k, 1] = 0.0
-                nrm[i, j, k, 2] = 0.0
-                nrm[i, j, k, 3] = 0.0
+                d2[i, j, k] = np.inf
                 if p == 0.0:
                     d[i, j, k] = 0.0
+                    d2[i, j, k] = 0.0
+                    cp[i, j, k, 0] = cp2[i, j, k, 0] = i
+                    cp[i, j, k, 1] = cp2[i, j, k, 1] = j
+                    cp[i, j, k, 2] = cp2[i, j, k, 2] = k
+                    for e in range(4):
+                        nrm[i, j, k, e] = nrm2[i, j, k, e] = 0.0
                     continue
                 hm = i > 0
                 hp = i < nx - 1
@@ -178,15 +180,17 @@ def _interface_points(phi, h, tol, d, cp, nrm):
                 cn = math.sqrt(c2)
                 dist = abs(p) / h if abs(g - h) <= tol * h else abs(p) / g
                 sd = dist if p > 0.0 else -dist
-                d[i, j, k] = dist
-                cp[i, j, k, 0] = i - sd * cx / cn
-                cp[i, j, k, 1] = j - sd * cy / cn
-                cp[i, j, k, 2] = k - sd * cz / cn
-                nrm[i, j, k, 0] = cx / cn
-                nrm[i, j, k, 1] = cy / cn
-                nrm[i, j, k, 2] = cz / cn
+                kap = 0.0
                 if 0 < i < nx - 1 and 0 < j < ny - 1 and 0 < k < nz - 1:
-                    nrm[i, j, k, 3] = _sphere_curvature(phi, i, j, k)
+                    kap = _sphere_curvature(phi, i, j, k)
+                d[i, j, k] = d2[i, j, k] = dist
+                cp[i, j, k, 0] = cp2[i, j, k, 0] = i - sd * cx / cn
+                cp[i, j, k, 1] = cp2[i, j, k, 1] = j - sd * cy / cn
+                cp[i, j, k, 2] = cp2[i, j, k, 2] = k - sd * cz / cn
+                nrm[i, j, k, 0] = nrm2[i, j, k, 0] = cx / cn
+                nrm[i, j, k, 1] = nrm2[i, j, k, 1] = cy / cn
+                nrm[i, j, k, 2] = nrm2[i, j, k, 2] = cz / cn
+                nrm[i, j, k, 3] = nrm2[i, j, k, 3] = kap
 
 
 @kernel(inline=True)
@@ -325,31 +329,54 @@ def _apply_sign(phi, d, cap, h, out):
                 out[i, j, k] = -v if phi[i, j, k] < 0.0 else v
 
 
+@kernel(parallel=True)
+def _crossing_slabs(phi, lo, hi):
+    """Per x-slab i: the smallest and largest (i, j, k) of the cells on either side of a sign change of
+    φ (< 0 against >= 0) to a face neighbour in that slab or the next; lo[i, 0] = -1 if there is none."""
+    nx, ny, nz = phi.shape
+    for i in prange(nx):
+        a0, a1, b0, b1, c0, c1 = nx, -1, ny, -1, nz, -1
+        for j in range(ny):
+            for k in range(nz):
+                n = phi[i, j, k] < 0.0
+                for ax in range(3):
+                    if ax == 0:
+                        if i + 1 >= nx or (phi[i + 1, j, k] < 0.0) == n:
+                            continue
+                    elif ax == 1:
+                        if j + 1 >= ny or (phi[i, j + 1, k] < 0.0) == n:
+                            continue
+                    elif k + 1 >= nz or (phi[i, j, k + 1] < 0.0) == n:
+                        continue
+                    # a change between (i, j, k) and its +ax neighbour: both ends count
+                    a0 = min(a0, i)
+                    a1 = max(a1, i + (ax == 0))
+                    b0 = min(b0, j)
+                    b1 = max(b1, j + (ax == 1))
+                    c0 = min(c0, k)
+                    c1 = max(c1, k + (ax == 2))
+        lo[i, 0], lo[i, 1], lo[i, 2] = (a0, b0, c0) if a1 >= 0 else (-1, -1, -1)
+        hi[i, 0], hi[i, 1], hi[i, 2] = a1, b1, c1
+
+
 def _crossing_box(phi: np.ndarray, margin: int):
     """Slices of the bounding box of the sign changes of φ grown by ``margin`` cells (None if none)."""
-    neg = phi < 0.0
-    lo = [None] * 3
-    hi = [None] * 3
-    for ax in range(3):
-        a = np.take(neg, np.arange(phi.shape[ax] - 1), axis=ax)
-        b = np.take(neg, np.arange(1, phi.shape[ax]), axis=ax)
-        ch = a != b
-        if not ch.any():
-            continue
-        for e in range(3):
-            hits = np.flatnonzero(ch.any(axis=tuple(x for x in range(3) if x != e)))
-            lo[e] = hits[0] if lo[e] is None else min(lo[e], hits[0])
-            hi[e] = hits[-1] + (ax == e) if hi[e] is None else max(hi[e], hits[-1] + (ax == e))
-    if lo[0] is None:
+    nx = phi.shape[0]
+    lo = np.empty((nx, 3), np.int64)
+    hi = np.empty((nx, 3), np.int64)
+    _crossing_slabs(phi, lo, hi)
+    some = lo[:, 0] >= 0
+    if not some.any():
         return None
-    return tuple(slice(max(lo[e] - margin, 0), min(hi[e] + margin + 1, phi.shape[e])) for e in range(3))
+    first, last = lo[some].min(axis=0), hi[some].max(axis=0)
+    return tuple(slice(max(int(first[e]) - margin, 0), min(int(last[e]) + margin + 1, phi.shape[e])) for e in range(3))
 
 
 def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, tol: float) -> np.ndarray:
-    d = np.empty_like(phi)
-    cp = np.empty(phi.shape + (3,))
-    nrm = np.empty(phi.shape + (4,))  # unit normal and sphere curvature (1/cells)
-    _interface_points(phi, h, tol, d, cp, nrm)
+    d, d2 = np.empty_like(phi), np.empty_like(phi)
+    cp, cp2 = np.empty(phi.shape + (3,)), np.empty(phi.shape + (3,))
+    nrm, nrm2 = np.empty(phi.shape + (4,)), np.empty(phi.shape + (4,))  # unit normal and sphere curvature (1/cells)
+    _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2)
     frozen = d < np.inf
     # closest points over the band (or out to NEAR_CELLS without one), by Jacobi passes over the
     # cells that can get one
@@ -358,7 +385,7 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     # max filters (``reach`` 3x3x3 dilations give the same set at ~10x the cost)
     near = ndimage.maximum_filter(frozen, size=2 * reach + 1, mode="constant", cval=False)
     cells = np.flatnonzero(near).astype(np.int64)
-    buf = (d.copy(), cp.copy(), nrm.copy(), np.zeros(phi.shape, np.bool_))
+    buf = (d2, cp2, nrm2, np.zeros(phi.shape, np.bool_))
     state = (d, cp, nrm, near.copy())  # before the first pass every cell counts as moved
     # reach passes give every cell of `near` a value; without a band its outer layers are the
     # boundary of the sweeping below, so two more passes let them find their best closest point

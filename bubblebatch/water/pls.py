@@ -105,7 +105,8 @@ def _phi_and_escaped(phi, cx, cy, cz, inv_dx, x, sign, radius, phi_p, escaped):
 
 @kernel
 def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plus, phi_minus):
-    """Fold the spheres of the escaped particles into φ+ and φ- on their 8 surrounding cell centres.
+    """Fold the spheres of the escaped particles into φ+ and φ- (copies of φ) on their 8 surrounding
+    cell centres, then merge the two there into φ+.
 
     Serial: max and min are order-independent, so the result is the same in any order; escaped
     particles are few. (cx, cy, cz) is the world position of cell centre (0, 0, 0).
@@ -131,18 +132,19 @@ def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plu
                         phi_plus[i, j, k] = max(phi_plus[i, j, k], phi_p)
                     else:
                         phi_minus[i, j, k] = min(phi_minus[i, j, k], phi_p)
-
-
-@kernel(parallel=True)
-def _merge_plus_minus(phi_plus, phi_minus, out):
-    """φ = φ+ where |φ+| <= |φ-|, else φ- (Enright 2002, the union of the two corrections)."""
-    nx, ny, nz = out.shape
-    for i in prange(nx):
-        for j in range(ny):
-            for k in range(nz):
-                a = phi_plus[i, j, k]
-                b = phi_minus[i, j, k]
-                out[i, j, k] = a if abs(a) <= abs(b) else b
+    # φ = φ+ where |φ+| <= |φ-|, else φ- (the union of the two corrections), into φ+; elsewhere both
+    # are φ. Merging a cell twice gives the same.
+    for e in range(escaped.shape[0]):
+        p = escaped[e]
+        i0 = min(max(int(np.floor((x[p, 0] - cx) * inv_dx)), 0), max(nx - 2, 0))
+        j0 = min(max(int(np.floor((x[p, 1] - cy) * inv_dx)), 0), max(ny - 2, 0))
+        k0 = min(max(int(np.floor((x[p, 2] - cz) * inv_dx)), 0), max(nz - 2, 0))
+        for i in range(i0, min(i0 + 2, nx)):
+            for j in range(j0, min(j0 + 2, ny)):
+                for k in range(k0, min(k0 + 2, nz)):
+                    a = phi_plus[i, j, k]
+                    b = phi_minus[i, j, k]
+                    phi_plus[i, j, k] = a if abs(a) <= abs(b) else b
 
 
 @kernel(parallel=True)
@@ -344,9 +346,7 @@ class ParticleLevelSet:
             phi, self.positions, self.radii, self.signs, idx.astype(np.int64), c[0], c[1], c[2], self.dx,
             phi_plus, phi_minus,
         )  # fmt: skip
-        out = np.empty_like(phi)
-        _merge_plus_minus(phi_plus, phi_minus, out)
-        return out
+        return phi_plus
 
     def adjust_radii(self, phi: np.ndarray, phi_p: np.ndarray | None = None) -> None:
         """r_p = clamp(s_p φ(x_p), r_min, r_max) for the particles that have not escaped (Enright 2002).

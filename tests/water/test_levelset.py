@@ -54,12 +54,16 @@ def test_interface_kernel_matches_numpy_reference():
     rng = np.random.default_rng(21)
     h = 0.1
     phi = sphere_sdf((12, 11, 10), O, h, (0.6, 0.5, 0.5), 0.3) * (1.0 + 0.2 * rng.random((12, 11, 10)))
-    d = np.empty_like(phi)
-    cp = np.empty(phi.shape + (3,))
-    nrm = np.empty(phi.shape + (4,))
-    _interface_points(phi, h, 0.0, d, cp, nrm)  # keep_tol 0: every surface cell is rescaled
+    d, d2 = np.empty_like(phi), np.empty_like(phi)
+    cp, cp2 = np.empty(phi.shape + (3,)), np.empty(phi.shape + (3,))
+    nrm, nrm2 = np.empty(phi.shape + (4,)), np.empty(phi.shape + (4,))
+    _interface_points(phi, h, 0.0, d, cp, nrm, d2, cp2, nrm2)  # keep_tol 0: every surface cell is rescaled
     frozen = sign_change_cells(phi)
     np.testing.assert_array_equal(d < np.inf, frozen)
+    # both buffers of the closest-point passes get the same surface
+    np.testing.assert_array_equal(d2, d)
+    np.testing.assert_array_equal(cp2[frozen], cp[frozen])
+    np.testing.assert_array_equal(nrm2[frozen], nrm[frozen])
     slope = np.sqrt(sum(ref_slope2(phi, ax) for ax in range(3)))
     np.testing.assert_allclose(d[frozen], (np.abs(phi) / slope)[frozen], rtol=1e-12)
     g = np.stack(np.gradient(phi), axis=-1)  # the normal: central differences, one-sided at the walls
@@ -70,7 +74,7 @@ def test_interface_kernel_matches_numpy_reference():
     np.testing.assert_allclose(cp[frozen], want_cp[frozen], rtol=0, atol=1e-12)
     # cells whose |∇φ| is within the tolerance of 1 are kept as they are, the others rescaled
     exact = sphere_sdf((12, 11, 10), O, h, (0.6, 0.5, 0.5), 0.3)
-    _interface_points(exact, h, 0.05, d, cp, nrm)
+    _interface_points(exact, h, 0.05, d, cp, nrm, d2, cp2, nrm2)
     slope = np.sqrt(sum(ref_slope2(exact, ax) for ax in range(3))) / h
     keep = np.abs(slope - 1.0) <= 0.05
     assert (keep & frozen).sum() > 0.5 * frozen.sum()
