@@ -225,10 +225,12 @@ def _carry_points(cells, frozen, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
     its 26 neighbours (closest-point propagation, Tsai 2002). Reads (d0, cp0, n0), writes (d1, cp1,
     n1) at its own cell only, so the bits do not depend on the thread count.
 
-    ``moved0`` marks the cells whose patch changed in the previous pass (all, before the first); a
-    cell none of whose 27 neighbours moved would recompute what it already holds, and is skipped. The
-    two buffers then already agree at that cell (it did not move either), so nothing is written.
-    ``moved1`` gets this pass's marks.
+    ``moved0`` marks the cells whose patch changed in the previous pass (all, before the first). A
+    cell already holds the nearest of the patches its neighbours held before the previous pass, so
+    only the neighbours that moved can offer a nearer one: the others are not measured (the result
+    is the same, ties included, since only a strictly nearer patch replaces the cell's own). A cell
+    with no moved neighbour keeps its value, which both buffers already hold (it did not move
+    either), so nothing is written. ``moved1`` gets this pass's marks.
     """
     nx, ny, nz = d0.shape
     for q in prange(cells.shape[0]):
@@ -240,17 +242,14 @@ def _carry_points(cells, frozen, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
         if frozen[i, j, k]:
             continue
         stale = True
-        for a in range(max(i - 1, 0), min(i + 2, nx)):
-            for b in range(max(j - 1, 0), min(j + 2, ny)):
-                for c in range(max(k - 1, 0), min(k + 2, nz)):
-                    stale = stale and not moved0[a, b, c]
-        if stale:
-            continue
         best = d0[i, j, k]
         sa, sb, sc = i, j, k
         for a in range(max(i - 1, 0), min(i + 2, nx)):
             for b in range(max(j - 1, 0), min(j + 2, ny)):
                 for c in range(max(k - 1, 0), min(k + 2, nz)):
+                    if not moved0[a, b, c]:
+                        continue
+                    stale = False
                     if d0[a, b, c] == np.inf:
                         continue
                     r = _patch_distance(
@@ -260,6 +259,8 @@ def _carry_points(cells, frozen, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
                     if r < best:
                         best = r
                         sa, sb, sc = a, b, c
+        if stale:
+            continue
         d1[i, j, k] = best
         for e in range(3):
             cp1[i, j, k, e] = cp0[sa, sb, sc, e]
