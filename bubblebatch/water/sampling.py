@@ -43,11 +43,13 @@ def _axis_weight(g, n):
 
 @kernel(inline=True)
 def _blend(q, i, fx, j, fy, k, fz):
-    """Trilinear blend of the 2x2x2 samples of q from (i, j, k) with upper weights (fx, fy, fz)."""
+    """Trilinear blend of the 2x2x2 samples of q from (i, j, k) with upper weights (fx, fy, fz), for
+    lower indices from ``_axis_weight`` (so i <= nx - 2, or i = 0 on an axis of one sample)."""
     nx, ny, nz = q.shape
-    i1 = min(i + 1, nx - 1)
-    j1 = min(j + 1, ny - 1)
-    k1 = min(k + 1, nz - 1)
+    # min(i + 1, nx - 1) for such an i, as an offset that does not depend on i (cheaper in loops)
+    i1 = i + (1 if nx > 1 else 0)
+    j1 = j + (1 if ny > 1 else 0)
+    k1 = k + (1 if nz > 1 else 0)
     c00 = q[i, j, k] * (1.0 - fx) + q[i1, j, k] * fx
     c10 = q[i, j1, k] * (1.0 - fx) + q[i1, j1, k] * fx
     c01 = q[i, j, k1] * (1.0 - fx) + q[i1, j, k1] * fx
@@ -77,9 +79,9 @@ def trilerp_minmax(q, gx, gy, gz):
     i, _ = _axis_weight(gx, nx)
     j, _ = _axis_weight(gy, ny)
     k, _ = _axis_weight(gz, nz)
-    i1 = min(i + 1, nx - 1)
-    j1 = min(j + 1, ny - 1)
-    k1 = min(k + 1, nz - 1)
+    i1 = i + (1 if nx > 1 else 0)  # as in _blend
+    j1 = j + (1 if ny > 1 else 0)
+    k1 = k + (1 if nz > 1 else 0)
     lo = q[i, j, k]
     hi = lo
     for a in (i, i1):
