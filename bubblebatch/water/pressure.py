@@ -346,14 +346,18 @@ def _rbgs(rows, diag, x, b, color, part):
 
 
 @kernel(parallel="auto")
-def _gs_cells(cells, diag, x, b):
-    # the half-sweep of _rbgs on a list of cells of one colour (flat padded indices): the boundary band,
-    # whose rows are too short for the row loop to pay
+def _gs_band(red, black, diag, x, b, sweeps, black_first):
+    # ``sweeps`` red-black pairs of _rbgs's half-sweep on the boundary band's lists of cells (flat padded
+    # indices), whose rows are too short for the row loop to pay; black first with ``black_first``. One
+    # call for all of them: a V-cycle does this on every level, twice.
     si, sj = x.shape[1] * x.shape[2], x.shape[2]
     xf, bf, df = x.reshape(x.size), b.reshape(b.size), diag.reshape(diag.size)
-    for t in prange(cells.shape[0]):
-        c = cells[t]
-        xf[c] = (bf[c] + (xf[c - si] + xf[c + si] + xf[c - sj] + xf[c + sj] + xf[c - 1] + xf[c + 1])) / df[c]
+    for _ in range(sweeps):
+        for h in range(2):
+            cells = black if (h == 0) == black_first else red
+            for t in prange(cells.shape[0]):
+                c = cells[t]
+                xf[c] = (bf[c] + (xf[c - si] + xf[c + si] + xf[c - sj] + xf[c + sj] + xf[c - 1] + xf[c + 1])) / df[c]
 
 
 @kernel(parallel="auto")
@@ -770,11 +774,9 @@ class VCycle:
         """Whether a caller may do the fine level's first red half-sweep (``_update_xr`` with first_red)."""
         return len(self.levels) > 1
 
-    def _band(self, lev, x, b, colours):
+    def _band(self, lev, x, b, black_first):
         if len(lev.band[0]) + len(lev.band[1]):
-            for _ in range(self.nb):
-                for c in colours:
-                    _gs_cells(lev.band[c], lev.diag, x, b, parallel=lev.band_par)
+            _gs_band(lev.band[0], lev.band[1], lev.diag, x, b, self.nb, black_first, parallel=lev.band_par)
 
     def _down(self, lev, x, b, first_red_done=False):
         # from x = 0: the first red half-sweep needs no zeroing and reads no neighbours
@@ -784,10 +786,10 @@ class VCycle:
         for _ in range(self.nu - 1):
             _rbgs(lev.rows, lev.diag, x, b, 0, NO_SUM, parallel=lev.par)
             _rbgs(lev.rows, lev.diag, x, b, 1, NO_SUM, parallel=lev.par)
-        self._band(lev, x, b, (0, 1))
+        self._band(lev, x, b, False)
 
     def _up(self, lev, x, b, part=None):
-        self._band(lev, x, b, (1, 0))
+        self._band(lev, x, b, True)
         for s in range(self.nu):
             _rbgs(lev.rows, lev.diag, x, b, 1, NO_SUM, parallel=lev.par)
             last = part is not None and s == self.nu - 1
