@@ -822,10 +822,13 @@ class VCycle:
 
 
 def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolerance: float = 1e-6,
-          max_iterations: int = 200, smoothing: int = 1, boundary: int = 4, bottom: int = 20):
+          max_iterations: int = 200, smoothing: int = 1, boundary: int = 4, bottom: int = 20,
+          x0: np.ndarray | None = None):
     """Solve A x = b (padded vectors) by PCG: ``method`` "mgpcg" (V-cycle), "jacobi" or "cg" (none).
 
-    Stops when ||r||∞ ≤ tolerance·||b||∞. Returns (x padded, SolveInfo).
+    Stops when ||r||∞ ≤ tolerance·||b||∞ (the same test with or without a first guess). ``x0``: a first
+    guess (padded, zero off the water, e.g. ``system.pad``); PCG then starts from r = b - A x0.
+    Returns (x padded, SolveInfo).
     """
     if method not in METHODS:
         raise ValueError(f"unknown pressure method {method!r}; expected one of {METHODS}")
@@ -843,6 +846,13 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
     bnorm = float(part[:nrows].max())
     if bnorm == 0.0:
         return x, SolveInfo(0, 0.0, True, time.perf_counter() - t0, method, system.unknowns, len(system.levels))
+    if x0 is not None:
+        _copy_rows(rows, x0, x, parallel=par)
+        _residual(rows, diag, x, b, r, parallel=par)
+        _absmax_rows(rows, r, part, parallel=par)
+        res0 = float(part[:nrows].max()) / bnorm
+        if res0 <= tolerance:
+            return x, SolveInfo(0, res0, True, time.perf_counter() - t0, method, system.unknowns, len(system.levels))
     z = system.zeros()
     q = system.zeros()
     pr = part[:nrows]
@@ -922,18 +932,20 @@ class ProjectResult:
 
 def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: bool = True, up_axis: int = 1,
             solid=None, theta_min: float = 0.01, tolerance: float = 1e-6, max_iterations: int = 200,
-            method: str = "mgpcg", gravity: float = 0.0) -> ProjectResult:
+            method: str = "mgpcg", gravity: float = 0.0, guess: np.ndarray | None = None) -> ProjectResult:
     """Make the MAC velocity (u, v, w) (m/s, modified in place) divergence-free in the water φ < 0.
 
     p = 0 on the free surface (ghost fluid, eq. 3), zero normal velocity on the box walls (the top too
     unless ``open_top``) and on ``solid`` cells. ``gravity`` (m/s², along minus ``up_axis``) is added to
     the water faces first, so body force and pressure act together in the split step. Faces not
-    touching water are left as they are.
+    touching water are left as they are. ``guess``: an (nx, ny, nz) pressure (Pa) to start the solve
+    from, such as the last substep's (read on today's water cells only).
     """
     system = assemble(phi, dx, open_top=open_top, up_axis=up_axis, solid=solid, theta_min=theta_min)
     if gravity:
         add_body_force(system, (u, v, w)[up_axis], up_axis, -gravity * dt)
     b = rhs(system, u, v, w)
-    x, info = solve(system, b, method=method, tolerance=tolerance, max_iterations=max_iterations)
+    x0 = None if guess is None else system.pad(np.asarray(guess, np.float64) * (dt / density))
+    x, info = solve(system, b, method=method, tolerance=tolerance, max_iterations=max_iterations, x0=x0)
     apply_pressure(system, x, u, v, w)
     return ProjectResult(info, system, x, density / dt)

@@ -12,7 +12,9 @@ One substep of ``WaterSolver.step(dt)`` reads like the method (Enright, Marschne
                        plain level set; φ is redistanced every ``redistance_interval`` substeps
     4. body force      u ← u - g dt ê_up on the faces of the new water cells
     5. project         ∇·u = 0 in the water, p = 0 on the surface (ghost fluid), u·n = 0 on the walls
-                       (pressure.py)
+                       (pressure.py); the solve starts from the last substep's pressure, which is
+                       mostly hydrostatic and changes little, so it needs fewer iterations for
+                       the same stopping test
 
 Gravity comes after advection, beside the projection (the operator splitting of Stam 1999 and Bridson 2015):
 added before advection, its unprojected increment would carry φ down by g dt² every substep, and a
@@ -62,6 +64,7 @@ class WaterSettings:
     pressure_tolerance: float = 1e-6     # ||r||∞ ≤ tol·||b||∞ stops the solve
     pressure_max_iterations: int = 200
     pressure_method: str = "mgpcg"       # "mgpcg", "jacobi" or "cg"
+    pressure_warm_start: bool = True     # start each solve from the last substep's pressure
     theta_min: float = 0.01              # ghost-fluid clamp θ ≥ theta_min (Gibou 2002)
     advection: str = "bfecc"             # "sl" or "bfecc"
     surface: str = "pls"                 # "pls" (particle level set) or "levelset"
@@ -150,7 +153,7 @@ class WaterSolver:
     """
 
     def __init__(self, settings: WaterSettings, phi: np.ndarray, *, velocity=None, solid=None,
-                 _pls: pls.ParticleLevelSet | None = None, _steps: int = 0, _active=None):
+                 _pls: pls.ParticleLevelSet | None = None, _steps: int = 0, _active=None, _pressure=None):
         self.settings = s = settings
         shape = s.shape
         phi = np.ascontiguousarray(phi, np.float64)
@@ -177,6 +180,10 @@ class WaterSolver:
         self._max_speed = max_water_speed(*self.grid.faces(), self._phi)
         self._layers = layers_for(s.cfl, s.advection)
         self._water_volume = None
+        # the last substep's pressure (Pa), the next solve's first guess
+        self._pressure = None if _pressure is None else np.ascontiguousarray(_pressure, np.float64).copy()
+        if self._pressure is not None and self._pressure.shape != shape:
+            raise ValueError(f"pressure has shape {self._pressure.shape}, expected {shape}")
 
     @classmethod
     def from_shapes(cls, settings: WaterSettings, fill_level=None, boxes=(), spheres=(), meshes=(), **kw) -> WaterSolver:
@@ -314,9 +321,10 @@ class WaterSolver:
         result = pressure.project(
             un, vn, wn, phi, h, dt, s.density, open_top=s.open_top, up_axis=s.up_axis, solid=self.solid,
             theta_min=s.theta_min, tolerance=s.pressure_tolerance, max_iterations=s.pressure_max_iterations,
-            method=s.pressure_method, gravity=s.gravity,
+            method=s.pressure_method, gravity=s.gravity, guess=self._pressure if s.pressure_warm_start else None,
         )  # fmt: skip
         self.grid.u, self.grid.v, self.grid.w = un, vn, wn
+        self._pressure = result.pressure if s.pressure_warm_start else None
         self._phi = np.ascontiguousarray(phi)
         self.steps += 1
         self._water_volume = None
@@ -355,6 +363,8 @@ class WaterSolver:
         }  # fmt: skip
         if self.solid is not None:
             d["solid"] = self.solid.copy()
+        if self._pressure is not None:
+            d["pressure"] = self._pressure.copy()
         if self.pls is not None:
             d.update({"pls_" + k: a for k, a in self.pls.to_arrays().items()})
         return d
@@ -374,7 +384,7 @@ class WaterSolver:
                 raise ValueError("water state lacks the particle level set")
             p = pls.ParticleLevelSet.from_arrays(sub)
         out = cls(settings, d["phi"], velocity=(d["u"], d["v"], d["w"]), solid=d.get("solid"), _pls=p,
-                  _steps=int(d["steps"]), _active=d["active"])
+                  _steps=int(d["steps"]), _active=d["active"], _pressure=d.get("pressure"))
         if "max_speed" in d:
             out._max_speed = float(d["max_speed"])  # the CFL speed exactly as the step left it
         return out

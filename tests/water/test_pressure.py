@@ -315,3 +315,24 @@ def test_serial_and_threaded_builds_give_the_same_bits():
     assert P._rbgs.serial.py_func.__qualname__ != P._rbgs.parallel.py_func.__qualname__
     assert P._rbgs.serial.targetoptions.get("parallel") is not True
     assert P._rbgs.parallel.targetoptions.get("parallel") is True
+
+
+def test_a_first_guess_keeps_the_stopping_test_and_saves_iterations():
+    phi, dx = wavy_tank(32)
+    system = P.assemble(phi, dx)
+    b = P.rhs(system, *random_mac(phi.shape, 8))
+    water = system.fine.diag > 0.0
+    x_ref, _ = P.solve(system, b, tolerance=1e-12, max_iterations=500)
+    # the answer itself needs no iteration
+    x, info = P.solve(system, b, tolerance=1e-6, x0=x_ref)
+    assert info.converged and info.iterations == 0
+    np.testing.assert_array_equal(x, x_ref)
+    # a guess 1 % off (as the last substep's pressure is) meets the same test in fewer iterations
+    rng = np.random.default_rng(9)
+    guess = x_ref * (1.0 + 0.01 * rng.standard_normal(x_ref.shape))
+    _, cold = P.solve(system, b, tolerance=1e-6)
+    x, warm = P.solve(system, b, tolerance=1e-6, x0=guess)
+    assert warm.converged and cold.converged
+    assert warm.iterations < cold.iterations
+    r = (b - system.matvec(x))[water]
+    assert np.abs(r).max() <= 1e-6 * np.abs(b).max()

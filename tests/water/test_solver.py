@@ -232,3 +232,22 @@ def test_settings_are_validated():
     assert WaterSettings.from_dict(s.to_dict()) == s
     with pytest.raises(ValueError):
         WaterSolver(s, np.zeros((4, 4, 4)))
+
+
+def test_each_pressure_solve_starts_from_the_last_substeps_pressure():
+    s = tank_settings(24, surface="levelset", advection="sl")
+    warm = WaterSolver(s, sloshing_phi(s))
+    cold = WaterSolver(WaterSettings.from_dict({**s.to_dict(), "pressure_warm_start": False}), sloshing_phi(s))
+    its_warm, its_cold = [], []
+    for _ in range(8):
+        dt = cold.max_dt()
+        for ws, its in ((warm, its_warm), (cold, its_cold)):
+            ws.step(dt)
+            assert ws.last_stats()["pressure_converged"]
+            its.append(ws.last_stats()["pressure_iterations"])
+    assert sum(its_warm[1:]) < sum(its_cold[1:])  # the first solve has no guess: the same
+    assert its_warm[0] == its_cold[0]
+    # the same flow, to the solver's tolerance
+    scale = max(np.abs(cold.v).max(), 1e-12)
+    assert np.abs(warm.v - cold.v).max() <= 1e-4 * scale
+    assert "pressure" in warm.to_arrays() and "pressure" not in cold.to_arrays()
