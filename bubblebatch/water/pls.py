@@ -147,6 +147,24 @@ def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plu
                     phi_plus[i, j, k] = a if abs(a) <= abs(b) else b
 
 
+@kernel
+def _thin(x, ox, oy, oz, dx, nx, ny, nz, alive, per_cell, keep, counts):
+    """Keep the first ``per_cell`` alive particles of every cell (in index order): keep[p] says whether
+    particle p stays, counts[cell] how many stay there. Serial, one pass: the particles' order decides."""
+    for p in range(x.shape[0]):
+        keep[p] = False
+        if not alive[p]:
+            continue
+        # its cell: floor((x - origin) / dx), clipped to the grid
+        i = min(max(np.int64(np.floor((x[p, 0] - ox) / dx)), 0), nx - 1)
+        j = min(max(np.int64(np.floor((x[p, 1] - oy) / dx)), 0), ny - 1)
+        k = min(max(np.int64(np.floor((x[p, 2] - oz) / dx)), 0), nz - 1)
+        c = (i * ny + j) * nz + k
+        if counts[c] < per_cell:
+            counts[c] += 1
+            keep[p] = True
+
+
 @kernel(parallel=True)
 def _attract(x, sign, goal, phi, gx, gy, gz, cx, cy, cz, inv_dx, lo, hi, iterations, tol):
     """Move each new particle along the normal towards its goal level, x += λ (φ_goal - φ(x)) N(x),
@@ -251,11 +269,6 @@ class ParticleLevelSet:
         out = np.empty(len(points))
         _sample_field_points(phi, c[0], c[1], c[2], 1.0 / self.dx, np.ascontiguousarray(points), out)
         return out
-
-    def _cell_index(self, points: np.ndarray) -> np.ndarray:
-        ijk = np.floor((points - self.origin) / self.dx).astype(np.int64)
-        ijk = np.clip(ijk, 0, np.array(self.shape) - 1)
-        return np.ravel_multi_index(ijk.T, self.shape)
 
     # -- seeding -----------------------------------------------------------------------------------
 
@@ -386,17 +399,14 @@ class ParticleLevelSet:
         phi_p = self.phi_at(phi, self.positions)
         # particles beyond the band on either side help no more (escaped ones within it are kept)
         alive = np.abs(phi_p) <= band + self.params.r_max * h
-        cell = self._cell_index(self.positions)
-        order = np.flatnonzero(alive)
-        order = order[np.argsort(cell[order], kind="stable")]
-        sorted_cells = cell[order]
-        first = np.searchsorted(sorted_cells, sorted_cells, side="left")
-        rank = np.arange(len(order)) - first
-        keep = np.sort(order[rank < self.params.per_cell])
+        # thin over-full cells: the first per_cell alive particles of each cell stay
+        keep = np.empty(len(self), np.bool_)
+        counts = np.zeros(int(np.prod(self.shape)), np.int64)
+        o = self.origin
+        _thin(self.positions, o[0], o[1], o[2], h, *self.shape, alive, int(self.params.per_cell), keep, counts)
         self.positions = np.ascontiguousarray(self.positions[keep])
         self.radii = self.radii[keep]
         self.signs = self.signs[keep]
-        counts = np.bincount(cell[keep], minlength=int(np.prod(self.shape)))
         band_cells = self._band_cells(phi)
         missing = np.maximum(self.params.per_cell - counts[band_cells], 0)
         sel = missing > 0
