@@ -4,17 +4,18 @@ throughput against a STREAM-style triad, and memory per cell.
 * substep: a sloshing tank (0.2 m cube, 64³ cells, filled to half with a tilted surface) stepped at
   max_dt on ``--threads`` threads (default 2); median seconds of the total and of each stage
   (extrapolate, advect, surface, project) over ``--steps`` substeps after warm-up, for the default
-  settings (particle level set, BFECC) and for the cheapest (level set, SL). Goal: ≤ 0.1 s.
-* tiles: the same dt stepped alternately in a tank 25 % full and in a full one (filled to the brim);
-  the ratio is the median of the per-pair ratios (each pair back to back, so under the same load).
-  Goal: ≤ 0.35.
+  settings (particle level set, BFECC) and for the cheapest (level set, SL). Goal: ≤ 0.1 s. The mean
+  of the total is printed too: it counts the PLS reseeding every 20 substeps, which the median skips.
+* tiles: the same dt stepped alternately in a tank 25 % full and in a full one (filled to the brim),
+  both at rest; the ratio is the median of the per-pair ratios (each pair back to back, so under the
+  same load), with the default warm-started pressure solve and with a cold one. Goal: ≤ 0.35.
 * throughput: SL advection of a scalar on the whole 64³ grid, counted as 5 doubles a cell (q and the
   three velocity components read, q written), against a triad a = b + s c on 2²⁴ doubles (3 doubles an
   element), both on the same threads in the same run.
 * memory: the peak of NumPy allocations (tracemalloc) during one substep of the full tank, and the bytes
   of the state (``to_arrays``), per cell.
 
-``python -m bench.bench_water_step [--n 64] [--steps 10]``; figures also to bench/out/water_step.json.
+``python -m bench.bench_water_step [--n 64] [--steps 20] [--tiles-n 64 96]``; figures also to bench/out/water_step.json.
 """
 
 from __future__ import annotations
@@ -67,12 +68,13 @@ def bench_substep(n: int, steps: int, warm: int, **kw) -> dict:
         for k, t in st["seconds"].items():
             per_stage.setdefault(k, []).append(t)
     med = {k: statistics.median(v) for k, v in per_stage.items()}
-    return {"settings": kw, "n": n, "median_s": med, "pressure_iterations": its,
+    return {"settings": kw, "n": n, "median_s": med, "mean_total_s": statistics.mean(per_stage["total"]),
+            "pressure_iterations": its,
             "active_fraction": st["active_fraction"], "pls_particles": st["pls_particles"]}
 
 
-def bench_tiles(n: int, reps: int) -> dict:
-    s = settings(n)
+def bench_tiles(n: int, reps: int, **kw) -> dict:
+    s = settings(n, **kw)
     quarter = WaterSolver.from_shapes(s, fill_level=0.25 * BOX)
     full = WaterSolver.from_shapes(s, fill_level=BOX)
     dt = min(quarter.max_dt(), full.max_dt())
@@ -138,9 +140,10 @@ def bench_memory(n: int) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=64)
-    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--steps", type=int, default=20)  # 20: the mean includes one reseeding
     ap.add_argument("--warm", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--tiles-n", type=int, nargs="*", help="resolutions of the tank-ratio test (default: --n)")
     args = ap.parse_args(argv)
     threads = set_threads(args.threads)
     bench_substep(16, 2, 1)  # compile
@@ -151,13 +154,18 @@ def main(argv=None) -> dict:
         r = bench_substep(args.n, args.steps, args.warm, **kw)
         out.setdefault("substep", []).append(r)
         stages = "  ".join(f"{k} {v:.3f}" for k, v in r["median_s"].items() if k != "total")
-        print(f"  {kw or 'default (pls, bfecc)'}: total {r['median_s']['total']:.3f} s  [{stages}]  "
-              f"pressure its {min(r['pressure_iterations'])}-{max(r['pressure_iterations'])}", flush=True)
-    t = bench_tiles(args.n, args.steps)
-    out["tiles"] = t
-    print(f"  25 % full / full tank: {t['quarter_s']:.3f} s / {t['full_s']:.3f} s, ratio {t['ratio']:.2f} "
-          f"(active tiles {t['active_fraction_quarter']:.2f}); per stage "
-          + "  ".join(f"{k} {v:.2f}" for k, v in t["stage_ratio"].items() if k != "total"), flush=True)
+        print(f"  {kw or 'default (pls, bfecc)'}: total {r['median_s']['total']:.3f} s (mean {r['mean_total_s']:.3f})  "
+              f"[{stages}]  pressure its {min(r['pressure_iterations'])}-{max(r['pressure_iterations'])}", flush=True)
+    # tanks at rest: with the warm start their hydrostatic pressure is nearly exact from the last
+    # substep, which makes the full tank's projection almost free; cold, the solve does full work
+    for n in args.tiles_n or [args.n]:
+        for kw in ({}, {"pressure_warm_start": False}):
+            t = bench_tiles(n, args.steps, **kw)
+            out.setdefault("tiles", []).append({"n": n, "settings": kw, **t})
+            print(f"  {n}³{' cold solve' if kw else ''}: 25 % full / full tank: {t['quarter_s']:.3f} s / "
+                  f"{t['full_s']:.3f} s, ratio {t['ratio']:.2f} (active tiles {t['active_fraction_quarter']:.2f}); "
+                  "per stage " + "  ".join(f"{k} {v:.2f}" for k, v in t["stage_ratio"].items() if k != "total"),
+                  flush=True)
     b = bench_throughput(args.n, max(args.steps, 5))
     out["throughput"] = b
     print(f"  SL advection {b['advect_sl_GBs']:.2f} GB/s vs triad {b['triad_GBs']:.2f} GB/s: "
