@@ -262,9 +262,12 @@ def _band_cells(phi, solid, band: int):
     bmap = np.full(phi.shape, -1, np.int64)
     if not water.any():
         return np.zeros((0, 3), np.int64), bmap
-    lo = [max(int(np.flatnonzero(water.any(axis=tuple(b for b in range(3) if b != a)))[0]) - band, 0) for a in range(3)]
-    hi = [min(int(np.flatnonzero(water.any(axis=tuple(b for b in range(3) if b != a)))[-1]) + band + 1, phi.shape[a])
-          for a in range(3)]  # fmt: skip
+    # the water's bounding box grown by the band (x and y share one reduction along z)
+    slab = water.any(axis=2)
+    spans = [np.flatnonzero(slab.any(axis=1)), np.flatnonzero(slab.any(axis=0)),
+             np.flatnonzero(water.any(axis=(0, 1)))]
+    lo = [max(int(spans[a][0]) - band, 0) for a in range(3)]
+    hi = [min(int(spans[a][-1]) + band + 1, phi.shape[a]) for a in range(3)]
     box = tuple(slice(lo[a], hi[a]) for a in range(3))
     near = ndimage.maximum_filter(water[box], size=2 * band + 1, mode="constant", cval=False)
     sel = near & ~water[box]
