@@ -104,6 +104,12 @@ def _phi_and_escaped(phi, cx, cy, cz, inv_dx, x, sign, radius, phi_p, escaped):
 
 
 @kernel
+def _lower_corner(g, n):
+    """The lower of the two cell centres around index-space coordinate ``g`` on an axis of n cells."""
+    return min(max(int(np.floor(g)), 0), max(n - 2, 0))
+
+
+@kernel
 def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plus, phi_minus):
     """Fold the spheres of the escaped particles into φ+ and φ- (copies of φ) on their 8 surrounding
     cell centres, then merge the two there into φ+.
@@ -116,9 +122,9 @@ def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plu
     for e in range(escaped.shape[0]):
         p = escaped[e]
         px, py, pz = x[p, 0], x[p, 1], x[p, 2]
-        i0 = min(max(int(np.floor((px - cx) * inv_dx)), 0), max(nx - 2, 0))
-        j0 = min(max(int(np.floor((py - cy) * inv_dx)), 0), max(ny - 2, 0))
-        k0 = min(max(int(np.floor((pz - cz) * inv_dx)), 0), max(nz - 2, 0))
+        i0 = _lower_corner((px - cx) * inv_dx, nx)
+        j0 = _lower_corner((py - cy) * inv_dx, ny)
+        k0 = _lower_corner((pz - cz) * inv_dx, nz)
         s = sign[p]
         r = radius[p]
         for i in range(i0, min(i0 + 2, nx)):
@@ -136,9 +142,9 @@ def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plu
     # are φ. Merging a cell twice gives the same.
     for e in range(escaped.shape[0]):
         p = escaped[e]
-        i0 = min(max(int(np.floor((x[p, 0] - cx) * inv_dx)), 0), max(nx - 2, 0))
-        j0 = min(max(int(np.floor((x[p, 1] - cy) * inv_dx)), 0), max(ny - 2, 0))
-        k0 = min(max(int(np.floor((x[p, 2] - cz) * inv_dx)), 0), max(nz - 2, 0))
+        i0 = _lower_corner((x[p, 0] - cx) * inv_dx, nx)
+        j0 = _lower_corner((x[p, 1] - cy) * inv_dx, ny)
+        k0 = _lower_corner((x[p, 2] - cz) * inv_dx, nz)
         for i in range(i0, min(i0 + 2, nx)):
             for j in range(j0, min(j0 + 2, ny)):
                 for k in range(k0, min(k0 + 2, nz)):
