@@ -38,6 +38,7 @@ from scipy import ndimage
 
 from bubblebatch.jit import kernel
 
+from . import scratch as work
 from .grid import TILE, tile_shape
 from .sampling import (
     CELL, U_FACE, V_FACE, W_FACE, trilerp, trilerp_minmax, velocity_at_index, velocity_at_sample,
@@ -222,14 +223,25 @@ def _count_runs(shape, tile_masks, nt, phi, kind, sel, limits, levels, counts):
     along k of pass p's samples in slab i."""
     npass = limits.shape[0]
     for i in prange(shape[0]):
+        ti = _tile_of(i, nt[0])
         for j in range(shape[1]):
+            tj = _tile_of(j, nt[1])
             prev = npass
-            for k in range(shape[2]):
-                lev = _level(tile_masks, nt, phi, kind, sel, limits, i, j, k)
-                levels[i, j, k] = lev
-                for p in range(lev, prev):
-                    counts[p, i] += 1  # a run of pass p starts here
-                prev = lev
+            for tk in range(nt[2]):
+                ka = tk * TILE
+                kb = shape[2] if tk == nt[2] - 1 else ka + TILE  # the last tile owns the boundary face
+                if not tile_masks[npass - 1, ti, tj, tk]:
+                    # outside the widest pass's tiles (which hold every other pass's): in no pass
+                    for k in range(ka, kb):
+                        levels[i, j, k] = npass
+                    prev = npass
+                    continue
+                for k in range(ka, kb):
+                    lev = _level(tile_masks, nt, phi, kind, sel, limits, i, j, k)
+                    levels[i, j, k] = lev
+                    for p in range(lev, prev):
+                        counts[p, i] += 1  # a run of pass p starts here
+                    prev = lev
 
 
 @kernel(parallel=True)
@@ -327,8 +339,9 @@ class Band:
 class _Advector:
     """One advection call's geometry: the velocity, and the rows of samples of each pass."""
 
-    def __init__(self, u, v, w, dx, dt, cell_shape, tiles, band):
+    def __init__(self, u, v, w, dx, dt, cell_shape, tiles, band, scratch=None):
         self.u, self.v, self.w = u, v, w
+        self.scratch = scratch
         self.dt_dx = float(dt) / float(dx)
         self.nt = np.array(tile_shape(cell_shape), dtype=np.int64)
         self.tiles = None if tiles is None else _dilated(tiles, self.nt, 0)
@@ -350,19 +363,21 @@ class _Advector:
         limits = self.band.near + np.arange(passes) * self.band.reach
         return pass_rows(shape, masks, self.phi, kind, 1 if kind == CELL else 2, limits)
 
-    def advect(self, q, kind, scheme):
+    def advect(self, q, kind, scheme, out_scratch: str | None = None):
+        """The advected ``q``: a new array, or with ``out_scratch`` the scratch view of that name."""
         u, v, w = self.u, self.v, self.w
-        out = q.copy()
+        sc = self.scratch
+        out = q.copy() if out_scratch is None else work.copy(sc, out_scratch, q)
         if scheme == "sl":
             (final,) = self._rows(q.shape, kind, 1)
             _sl_rows(q, u, v, w, kind, self.dt_dx, final, out)
             return out
         # BFECC (Kim et al. 2005, eqs. 1-3) with the extrema limiter.
         final, mid, wide = self._rows(q.shape, kind, 3)
-        q_hat = q.copy()
-        g = [np.empty(q.shape) for _ in range(3)]
+        q_hat = work.copy(sc, "bfecc_q_hat", q)
+        g = [work.empty(sc, "bfecc_trace_" + a, q.shape) for a in "xyz"]
         _forward_rows(q, u, v, w, kind, self.dt_dx, wide, q_hat, *g)  # q^ = A(q^n)
-        q_tilde = q.copy()
+        q_tilde = work.copy(sc, "bfecc_q_tilde", q)
         _compensate_rows(q, q_hat, u, v, w, kind, self.dt_dx, mid, q_tilde)  # q~ = q^n + (q^n - q_)/2
         _limited_rows(q, q_tilde, *g, final, out)  # q^{n+1} = A(q~)
         return out
@@ -374,31 +389,42 @@ def _check_scheme(scheme: str) -> str:
     return scheme
 
 
-def _with_air_above(q, u, v, w, dx, tiles, band, axis: int):
+def _with_air_above(q, u, v, w, dx, tiles, band, axis: int, scratch=None):
     """The arrays of a scalar advection grown by one layer of cells above the top along ``axis``: φ's
     air ghost there (levelset.open_top_ghost), the velocity continued from the top cells and faces,
-    the tile mask and the band's φ likewise."""
+    the tile mask and the band's φ likewise (in ``scratch`` views, if given)."""
     from .levelset import open_top_ghost
 
-    def grow(a, extra):
-        return np.ascontiguousarray(np.concatenate([a, extra], axis=axis))
+    def grow(name, a, extra):
+        shape = list(a.shape)
+        shape[axis] += 1
+        out = work.empty(scratch, name, shape)
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis] = slice(0, a.shape[axis])
+        hi[axis] = slice(a.shape[axis], None)
+        out[tuple(lo)] = a
+        out[tuple(hi)] = extra
+        return out
 
     def top(a):
         return np.take(a, [a.shape[axis] - 1], axis=axis)
 
-    q2 = grow(q, open_top_ghost(q, dx, axis))
-    u2, v2, w2 = (grow(c, top(c)) for c in (u, v, w))
+    q2 = grow("air_q", q, open_top_ghost(q, dx, axis))
+    u2, v2, w2 = (grow("air_" + name, c, top(c)) for name, c in zip("uvw", (u, v, w)))
     if tiles is not None:
         mask = np.zeros(tile_shape(q2.shape), bool)
         mask[tuple(slice(0, m) for m in np.shape(tiles))] = tiles
         tiles = mask
     if band is not None:
-        band = Band(grow(band.phi, open_top_ghost(band.phi, dx, axis)), band.near, band.reach)
+        grown = q2 if band.phi is q else grow("air_band", band.phi, open_top_ghost(band.phi, dx, axis))
+        band = Band(grown, band.near, band.reach)
     return q2, u2, v2, w2, tiles, band
 
 
 def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,
-                  band: Band | None = None, air_above: int | None = None) -> np.ndarray:
+                  band: Band | None = None, air_above: int | None = None,
+                  scratch: work.Scratch | None = None) -> np.ndarray:
     """Advect the cell-centred scalar ``q`` (nx, ny, nz) over ``dt`` seconds through the MAC velocity.
 
     ``scheme`` is "sl" (semi-Lagrangian, RK2 trace) or "bfecc" (with the min/max limiter). ``tiles`` is
@@ -411,6 +437,9 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
     top cells themselves. Sampling clamps to the outermost samples, which is right at a wall but turns
     an open top into an inflow: water falling away from the top traces back above the box, reads its
     own value and stays water (on shots/dam_break.toml, 41 % of the initial water came in that way).
+
+    ``scratch`` (scratch.Scratch): where the temporaries live, kept from call to call by a caller
+    that advects every substep; the result is the same with or without one.
     """
     _check_scheme(scheme)
     u, v, w, cells = _check_mac(u, v, w)
@@ -418,21 +447,24 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
     if q.shape != cells:
         raise ValueError(f"scalar has shape {q.shape}, the MAC grid has {cells} cells")
     if air_above is None:
-        return _Advector(u, v, w, dx, dt, cells, tiles, band).advect(q, CELL, scheme)
+        return _Advector(u, v, w, dx, dt, cells, tiles, band, scratch).advect(q, CELL, scheme)
     a = int(air_above)
-    q2, u2, v2, w2, tiles2, band2 = _with_air_above(q, u, v, w, float(dx), tiles, band, a)
-    out = _Advector(u2, v2, w2, dx, dt, q2.shape, tiles2, band2).advect(q2, CELL, scheme)
-    return np.ascontiguousarray(np.take(out, np.arange(q.shape[a]), axis=a))
+    q2, u2, v2, w2, tiles2, band2 = _with_air_above(q, u, v, w, float(dx), tiles, band, a, scratch)
+    out = _Advector(u2, v2, w2, dx, dt, q2.shape, tiles2, band2, scratch).advect(q2, CELL, scheme, "air_out")
+    keep = [slice(None)] * 3
+    keep[a] = slice(0, q.shape[a])
+    return out[tuple(keep)].copy()  # C order, and never a view of the scratch
 
 
 def advect_velocity(u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,
-                    band: Band | None = None):
+                    band: Band | None = None, scratch: work.Scratch | None = None):
     """Self-advect the MAC velocity (u, v, w) over ``dt``: every face component is traced back through
     the old velocity and sampled from its own old component. Returns new arrays (u2, v2, w2).
 
     ``tiles`` as for ``advect_scalar``; with a ``band`` only the faces with band.phi < band.near on a
-    side are advected (the water and the air within band.near of it), the others keep their values."""
+    side are advected (the water and the air within band.near of it), the others keep their values.
+    ``scratch`` as for ``advect_scalar``."""
     _check_scheme(scheme)
     u, v, w, cells = _check_mac(u, v, w)
-    adv = _Advector(u, v, w, dx, dt, cells, tiles, band)
+    adv = _Advector(u, v, w, dx, dt, cells, tiles, band, scratch)
     return adv.advect(u, U_FACE, scheme), adv.advect(v, V_FACE, scheme), adv.advect(w, W_FACE, scheme)

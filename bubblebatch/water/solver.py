@@ -40,6 +40,7 @@ from numba import prange
 from bubblebatch.jit import kernel
 
 from . import advect, levelset, pls, pressure, sampling
+from .scratch import Scratch
 from .extrapolate import DIV_FREE_BAND, extrapolate_velocity, layers_for
 from .grid import (
     MACGrid, active_tiles, cell_velocity, cfl_dt, fill_tiles, grid_shape, max_water_speed,
@@ -180,6 +181,7 @@ class WaterSolver:
         self._max_speed = max_water_speed(*self.grid.faces(), self._phi)
         self._layers = layers_for(s.cfl, s.advection)
         self._water_volume = None
+        self._scratch = Scratch()  # advection's temporaries, kept from substep to substep
         # the last substep's pressure (Pa), the next solve's first guess
         self._pressure = None if _pressure is None else np.ascontiguousarray(_pressure, np.float64).copy()
         if self._pressure is not None and self._pressure.shape != shape:
@@ -300,9 +302,10 @@ class WaterSolver:
         clock["extrapolate"] = t1 - t0
         # 2. advection of the velocity and φ through the extrapolated velocity
         band_u, band_phi = self._advection_bands(dt)
-        un, vn, wn = advect.advect_velocity(u, v, w, o, h, dt, s.advection, tiles=active, band=band_u)
+        un, vn, wn = advect.advect_velocity(u, v, w, o, h, dt, s.advection, tiles=active, band=band_u,
+                                            scratch=self._scratch)
         phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi,
-                                   air_above=s.up_axis if s.open_top else None)
+                                   air_above=s.up_axis if s.open_top else None, scratch=self._scratch)
         t2 = time.perf_counter()
         clock["advect"] = t2 - t1
         # 3. the surface: particle correction and periodic redistancing

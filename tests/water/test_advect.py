@@ -229,3 +229,36 @@ def test_band_limited_advection_equals_whole_grid_inside_the_band(scheme):
         faces = np.minimum(lo, hi) < reach
         np.testing.assert_array_equal(p[faces], f[faces])
         np.testing.assert_array_equal(p[~faces], q[~faces])
+
+
+def test_a_kept_scratch_changes_no_bit_and_hands_out_no_result():
+    """The solver keeps its advection temporaries from substep to substep (scratch.Scratch): calls of
+    several shapes, schemes, tiles, bands and an open top through one scratch give the bits of calls
+    without one, and no result is a view of the scratch (the next call leaves it alone)."""
+    from bubblebatch.water.scratch import Scratch
+
+    rng = np.random.default_rng(21)
+    sc = Scratch()
+    kept = []
+    for shape in [(20, 17, 12), (9, 11, 10), (20, 17, 12)]:
+        u, v, w = random_mac(rng, shape, scale=0.5)
+        phi = sphere_sdf(shape, np.zeros(3), 0.05, (0.5, 0.4, 0.3), 0.25)
+        mask = np.zeros(tile_shape(shape), dtype=bool)
+        mask[0, 0, 0] = mask[-1, -1, -1] = True
+        for scheme in ("sl", "bfecc"):
+            for kw in ({}, {"tiles": mask}, {"band": Band(phi, 0.15, 0.1)}, {"air_above": 1, "band": Band(phi, 0.15, 0.1)},
+                       {"air_above": 0}, {"air_above": 2, "tiles": mask}):
+                want = advect_scalar(phi, u, v, w, ORIGIN, 0.05, 0.03, scheme, **kw)
+                got = advect_scalar(phi, u, v, w, ORIGIN, 0.05, 0.03, scheme, scratch=sc, **kw)
+                np.testing.assert_array_equal(got, want)
+                kept.append((got, want))
+                if "air_above" in kw:
+                    continue
+                want = advect_velocity(u, v, w, ORIGIN, 0.05, 0.03, scheme, **kw)
+                got = advect_velocity(u, v, w, ORIGIN, 0.05, 0.03, scheme, scratch=sc, **kw)
+                for g, f in zip(got, want):
+                    np.testing.assert_array_equal(g, f)
+                    kept.append((g, f))
+    assert sc.nbytes > 0
+    for got, want in kept:
+        np.testing.assert_array_equal(got, want)

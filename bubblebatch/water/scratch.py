@@ -1,0 +1,51 @@
+"""Work arrays kept from one substep to the next.
+
+A grid-sized temporary allocated afresh each substep costs more than the work it holds where the
+water is small: the operating system maps and zeroes its pages on first touch (at 128³, six 17 MB
+BFECC temporaries held at once cost 3.5 ms a copy against 1.2 ms into memory already mapped). A
+``Scratch`` keeps one flat float64 buffer per name, grown to the largest request, and hands out
+C-contiguous views of its first cells. Its arrays are temporaries only: nothing that outlives the
+call that asked for it may be one (a view is overwritten by the next request of that name).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class Scratch:
+    """Named reusable float64 buffers; ``empty(name, shape)`` is a view with undefined contents."""
+
+    def __init__(self):
+        self._flat: dict[str, np.ndarray] = {}
+
+    def empty(self, name: str, shape) -> np.ndarray:
+        shape = tuple(int(n) for n in shape)
+        size = math.prod(shape)
+        buf = self._flat.get(name)
+        if buf is None or buf.size < size:
+            buf = np.empty(size)
+            self._flat[name] = buf
+        return buf[:size].reshape(shape)
+
+    def copy(self, name: str, a: np.ndarray) -> np.ndarray:
+        """A view named ``name`` holding a copy of ``a``."""
+        out = self.empty(name, a.shape)
+        np.copyto(out, a)
+        return out
+
+    @property
+    def nbytes(self) -> int:
+        return sum(b.nbytes for b in self._flat.values())
+
+
+def empty(scratch: Scratch | None, name: str, shape) -> np.ndarray:
+    """``scratch.empty(name, shape)``, or a fresh array without a scratch."""
+    return np.empty(shape) if scratch is None else scratch.empty(name, shape)
+
+
+def copy(scratch: Scratch | None, name: str, a: np.ndarray) -> np.ndarray:
+    """``scratch.copy(name, a)``, or ``a.copy()`` without a scratch."""
+    return a.copy() if scratch is None else scratch.copy(name, a)
