@@ -219,8 +219,8 @@ def _level(tile_masks, nt, phi, kind, sel, limits, i, j, k):
 
 @kernel(parallel=True)
 def _count_runs(shape, tile_masks, nt, phi, kind, sel, limits, levels, counts):
-    """levels[i, j, k]: the first pass that holds sample (i, j, k) (``_level``); counts[p, i]: the runs
-    along k of pass p's samples in slab i."""
+    """levels[i, j, k]: the first pass that holds sample (i, j, k) (``_level``), left unwritten in the
+    tiles outside the widest pass; counts[p, i]: the runs along k of pass p's samples in slab i."""
     npass = limits.shape[0]
     for i in prange(shape[0]):
         ti = _tile_of(i, nt[0])
@@ -231,10 +231,7 @@ def _count_runs(shape, tile_masks, nt, phi, kind, sel, limits, levels, counts):
                 ka = tk * TILE
                 kb = shape[2] if tk == nt[2] - 1 else ka + TILE  # the last tile owns the boundary face
                 if not tile_masks[npass - 1, ti, tj, tk]:
-                    # outside the widest pass's tiles (which hold every other pass's): in no pass
-                    for k in range(ka, kb):
-                        levels[i, j, k] = npass
-                    prev = npass
+                    prev = npass  # outside the widest pass's tiles (which hold every other pass's)
                     continue
                 for k in range(ka, kb):
                     lev = _level(tile_masks, nt, phi, kind, sel, limits, i, j, k)
@@ -244,26 +241,43 @@ def _count_runs(shape, tile_masks, nt, phi, kind, sel, limits, levels, counts):
                     prev = lev
 
 
+@kernel(inline=True)
+def _close_runs(rows, r, start, i, j, k, p0, p1):
+    """Close the open runs of passes p0..p1-1 at k (exclusive end), appending them to ``rows``."""
+    for p in range(p0, p1):
+        rows[p, r[p], 0] = i
+        rows[p, r[p], 1] = j
+        rows[p, r[p], 2] = start[p]
+        rows[p, r[p], 3] = k
+        r[p] += 1
+
+
 @kernel(parallel=True)
-def _fill_runs(levels, npass, offsets, rows):
-    """rows[p][offsets[p, i]...]: the runs (i, j, k0, k1) of pass p in slab i, in C order."""
+def _fill_runs(levels, npass, tile_masks, nt, offsets, rows):
+    """rows[p][offsets[p, i]...]: the runs (i, j, k0, k1) of pass p in slab i, in C order. Tiles outside
+    the widest pass hold no sample of any pass (``_count_runs``) and are not read."""
     nx, ny, nz = levels.shape
     for i in prange(nx):
+        ti = _tile_of(i, nt[0])
         r = offsets[:, i].copy()
         start = np.empty(npass, np.int64)
         for j in range(ny):
+            tj = _tile_of(j, nt[1])
             prev = npass
-            for k in range(nz + 1):
-                lev = levels[i, j, k] if k < nz else npass
-                for p in range(lev, prev):
-                    start[p] = k  # runs of passes lev..prev-1 open
-                for p in range(prev, lev):
-                    rows[p, r[p], 0] = i  # runs of passes prev..lev-1 close
-                    rows[p, r[p], 1] = j
-                    rows[p, r[p], 2] = start[p]
-                    rows[p, r[p], 3] = k
-                    r[p] += 1
-                prev = lev
+            for tk in range(nt[2]):
+                ka = tk * TILE
+                kb = nz if tk == nt[2] - 1 else ka + TILE
+                if not tile_masks[npass - 1, ti, tj, tk]:
+                    _close_runs(rows, r, start, i, j, ka, prev, npass)
+                    prev = npass
+                    continue
+                for k in range(ka, kb):
+                    lev = levels[i, j, k]
+                    for p in range(lev, prev):
+                        start[p] = k  # runs of passes lev..prev-1 open
+                    _close_runs(rows, r, start, i, j, k, prev, lev)  # runs of passes prev..lev-1 close
+                    prev = lev
+            _close_runs(rows, r, start, i, j, nz, prev, npass)
 
 
 def pass_rows(shape, tile_masks, phi, kind: int, sel: int, limits) -> list[np.ndarray]:
@@ -281,7 +295,7 @@ def pass_rows(shape, tile_masks, phi, kind: int, sel: int, limits) -> list[np.nd
     offsets = np.zeros_like(counts)
     np.cumsum(counts[:, :-1], axis=1, out=offsets[:, 1:])
     rows = np.empty((npass, int(counts.sum(axis=1).max(initial=0)), 4), np.int64)
-    _fill_runs(levels, np.int64(npass), offsets, rows)
+    _fill_runs(levels, np.int64(npass), masks, nt, offsets, rows)
     return [rows[p, : counts[p].sum()] for p in range(npass)]
 
 
@@ -367,7 +381,7 @@ class _Advector:
         """The advected ``q``: a new array, or with ``out_scratch`` the scratch view of that name."""
         u, v, w = self.u, self.v, self.w
         sc = self.scratch
-        out = q.copy() if out_scratch is None else work.copy(sc, out_scratch, q)
+        out = work.copy(sc, out_scratch, q)
         if scheme == "sl":
             (final,) = self._rows(q.shape, kind, 1)
             _sl_rows(q, u, v, w, kind, self.dt_dx, final, out)
@@ -389,6 +403,23 @@ def _check_scheme(scheme: str) -> str:
     return scheme
 
 
+@kernel(parallel=True)
+def _stack_layer(a, extra, axis, out):
+    """out = a with the one-layer array ``extra`` appended along ``axis`` (np.concatenate, threaded)."""
+    for i in prange(out.shape[0]):
+        if axis == 0:
+            if i < a.shape[0]:
+                out[i] = a[i]
+            else:
+                out[i] = extra[0]
+        elif axis == 1:
+            out[i, : a.shape[1]] = a[i]
+            out[i, a.shape[1]] = extra[i, 0]
+        else:
+            out[i, :, : a.shape[2]] = a[i]
+            out[i, :, a.shape[2]] = extra[i, :, 0]
+
+
 def _with_air_above(q, u, v, w, dx, tiles, band, axis: int, scratch=None):
     """The arrays of a scalar advection grown by one layer of cells above the top along ``axis``: φ's
     air ghost there (levelset.open_top_ghost), the velocity continued from the top cells and faces,
@@ -399,12 +430,7 @@ def _with_air_above(q, u, v, w, dx, tiles, band, axis: int, scratch=None):
         shape = list(a.shape)
         shape[axis] += 1
         out = work.empty(scratch, name, shape)
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[axis] = slice(0, a.shape[axis])
-        hi[axis] = slice(a.shape[axis], None)
-        out[tuple(lo)] = a
-        out[tuple(hi)] = extra
+        _stack_layer(a, np.ascontiguousarray(extra), axis, out)
         return out
 
     def top(a):

@@ -620,11 +620,21 @@ def _add_to_water_faces(rows, label, q, axis, value):
 
 
 @kernel(parallel="auto")
-def _unpad(rows, xp, out):
+def _unpad(rows, xp, scale, out):
+    # out = scale·xp on the rows (cell indices), the rest of out as it is
     for t in prange(rows.shape[0]):
         ip, jp, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         for kp in range(k0, k1):
-            out[ip - 1, jp - 1, kp - 1] = xp[ip, jp, kp]
+            out[ip - 1, jp - 1, kp - 1] = xp[ip, jp, kp] * scale
+
+
+@kernel(parallel="auto")
+def _pad(rows, diag, q, scale, out):
+    # out = scale·q on the water cells of the rows (padded indices), 0 on the rows' other cells
+    for t in prange(rows.shape[0]):
+        ip, jp, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        for kp in range(k0, k1):
+            out[ip, jp, kp] = q[ip - 1, jp - 1, kp - 1] * scale if diag[ip, jp, kp] > 0.0 else 0.0
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -687,16 +697,21 @@ class PoissonSystem:
     def zeros(self) -> np.ndarray:
         return np.zeros(_padded(self.shape))
 
-    def pad(self, q: np.ndarray) -> np.ndarray:
-        """A cell field (nx, ny, nz) as a padded vector, zero off the water cells."""
+    def pad(self, q: np.ndarray, scale: float = 1.0) -> np.ndarray:
+        """A cell field (nx, ny, nz), times ``scale``, as a padded vector, zero off the water cells
+        (written on the water's rows only: the cost follows the water)."""
+        q = np.ascontiguousarray(q, np.float64)
+        if q.shape != self.shape:
+            raise ValueError(f"field has shape {q.shape}, the system {self.shape}")
         out = self.zeros()
-        out[1:-2, 1:-2, 1:-2] = q
-        out[self.fine.diag <= 0.0] = 0.0
+        f = self.fine
+        _pad(f.rows, f.diag, q, float(scale), out, parallel=f.par)
         return out
 
-    def unpad(self, xp: np.ndarray) -> np.ndarray:
+    def unpad(self, xp: np.ndarray, scale: float = 1.0) -> np.ndarray:
+        """The padded vector ``xp``, times ``scale``, as a cell field: zero off the water's rows."""
         out = np.zeros(self.shape)
-        _unpad(self.fine.rows, xp, out, parallel=self.fine.par)
+        _unpad(self.fine.rows, xp, float(scale), out, parallel=self.fine.par)
         return out
 
     def matvec(self, xp: np.ndarray) -> np.ndarray:
@@ -927,7 +942,7 @@ class ProjectResult:
     @property
     def pressure(self) -> np.ndarray:
         """(nx, ny, nz) pressure in Pa in the water, 0 elsewhere."""
-        return self.system.unpad(self.x) * self.scale
+        return self.system.unpad(self.x, self.scale)
 
 
 def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: bool = True, up_axis: int = 1,
@@ -945,7 +960,7 @@ def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: boo
     if gravity:
         add_body_force(system, (u, v, w)[up_axis], up_axis, -gravity * dt)
     b = rhs(system, u, v, w)
-    x0 = None if guess is None else system.pad(np.asarray(guess, np.float64) * (dt / density))
+    x0 = None if guess is None else system.pad(guess, dt / density)
     x, info = solve(system, b, method=method, tolerance=tolerance, max_iterations=max_iterations, x0=x0)
     apply_pressure(system, x, u, v, w)
     return ProjectResult(info, system, x, density / dt)

@@ -13,6 +13,25 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import prange
+
+from bubblebatch.jit import kernel
+
+
+@kernel(parallel="auto")
+def _copy_flat(src, dst):
+    # dst = src for two C-contiguous arrays of one size (np.copyto runs on one thread)
+    for t in prange(src.shape[0]):
+        dst[t] = src[t]
+
+
+def copy_into(dst: np.ndarray, src: np.ndarray) -> None:
+    """dst[...] = src, on the kernel threads when both are C-contiguous float64 of one shape."""
+    if (dst.shape == src.shape and dst.dtype == src.dtype == np.float64 and dst.flags.c_contiguous
+            and src.flags.c_contiguous):
+        _copy_flat(src.reshape(-1), dst.reshape(-1))
+    else:
+        np.copyto(dst, src)
 
 
 class Scratch:
@@ -33,7 +52,7 @@ class Scratch:
     def copy(self, name: str, a: np.ndarray) -> np.ndarray:
         """A view named ``name`` holding a copy of ``a``."""
         out = self.empty(name, a.shape)
-        np.copyto(out, a)
+        copy_into(out, a)
         return out
 
     @property
@@ -46,6 +65,10 @@ def empty(scratch: Scratch | None, name: str, shape) -> np.ndarray:
     return np.empty(shape) if scratch is None else scratch.empty(name, shape)
 
 
-def copy(scratch: Scratch | None, name: str, a: np.ndarray) -> np.ndarray:
-    """``scratch.copy(name, a)``, or ``a.copy()`` without a scratch."""
-    return a.copy() if scratch is None else scratch.copy(name, a)
+def copy(scratch: Scratch | None, name: str | None, a: np.ndarray) -> np.ndarray:
+    """``scratch.copy(name, a)``, or a fresh copy of ``a`` without a scratch or a name."""
+    if scratch is None or name is None:
+        out = np.empty(a.shape, a.dtype)
+        copy_into(out, a)
+        return out
+    return scratch.copy(name, a)
