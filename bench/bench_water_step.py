@@ -12,8 +12,8 @@ throughput against a STREAM-style triad, and memory per cell.
 * throughput: SL advection of a scalar on the whole 64³ grid, counted as 5 doubles a cell (q and the
   three velocity components read, q written), against a triad a = b + s c on 2²⁴ doubles (3 doubles an
   element), both on the same threads in the same run.
-* memory: the peak of NumPy allocations (tracemalloc) during one substep of the full tank, and the bytes
-  of the state (``to_arrays``), per cell.
+* memory: the peak of NumPy allocations (tracemalloc) during one substep of the full tank plus the
+  work arrays the solver keeps between substeps, and the bytes of the state (``to_arrays``), per cell.
 
 ``python -m bench.bench_water_step [--n 64] [--steps 20] [--tiles-n 64 96]``; figures also to bench/out/water_step.json.
 """
@@ -134,7 +134,9 @@ def bench_memory(n: int) -> dict:
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     state = sum(a.nbytes for a in ws.to_arrays().values())
-    return {"step_peak_bytes_per_cell": peak / cells, "state_bytes_per_cell": state / cells}
+    kept = ws.scratch_bytes  # allocated before tracing began, live through every substep
+    return {"step_peak_bytes_per_cell": (peak + kept) / cells, "state_bytes_per_cell": state / cells,
+            "scratch_bytes_per_cell": kept / cells}
 
 
 def main(argv=None) -> dict:
@@ -172,7 +174,8 @@ def main(argv=None) -> dict:
           f"{b['fraction_of_triad']:.2f} of triad ({b['advect_cells_per_s'] / 1e6:.1f} Mcells/s)", flush=True)
     m = bench_memory(args.n)
     out["memory"] = m
-    print(f"  memory: step peak {m['step_peak_bytes_per_cell']:.0f} B/cell, state {m['state_bytes_per_cell']:.0f} B/cell")
+    print(f"  memory: step peak {m['step_peak_bytes_per_cell']:.0f} B/cell (of which kept scratch "
+          f"{m['scratch_bytes_per_cell']:.0f}), state {m['state_bytes_per_cell']:.0f} B/cell")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(out, indent=2))
     return out

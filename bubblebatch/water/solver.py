@@ -232,6 +232,11 @@ class WaterSolver:
         """(nx, ny, nz, 3) float64 cell-centred velocity (m/s), for VDB export."""
         return cell_velocity(self.grid.u, self.grid.v, self.grid.w)
 
+    @property
+    def scratch_bytes(self) -> int:
+        """Bytes of the work arrays kept from substep to substep (not state: a checkpoint lacks them)."""
+        return self._scratch.nbytes
+
     def water_volume(self) -> float:
         """m³ of water (smeared Heaviside of φ, levelset.water_volume)."""
         if self._water_volume is None:
