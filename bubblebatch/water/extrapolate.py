@@ -37,7 +37,7 @@ from scipy import ndimage
 
 from bubblebatch.jit import kernel
 
-from .grid import tile_range, tile_shape
+from .grid import dilate_cells, tile_range, tile_shape
 
 # codes of a face during extrapolation: FIXED is a solid face, UNKNOWN not yet reached, and a face
 # reached in layer L has code KNOWN + L (the water faces are layer 0)
@@ -269,7 +269,7 @@ def _band_cells(phi, solid, band: int):
     lo = [max(int(spans[a][0]) - band, 0) for a in range(3)]
     hi = [min(int(spans[a][-1]) + band + 1, phi.shape[a]) for a in range(3)]
     box = tuple(slice(lo[a], hi[a]) for a in range(3))
-    near = ndimage.maximum_filter(water[box], size=2 * band + 1, mode="constant", cval=False)
+    near = dilate_cells(water[box], band)
     sel = near & ~water[box]
     if solid is not None:
         sel &= ~solid[box]

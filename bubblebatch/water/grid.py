@@ -187,6 +187,67 @@ def _dilate26(src, out):
                 out[a, b, c] = hit
 
 
+FAR = 1 << 40  # farther than any index: "no True cell seen yet" in _reach_along
+
+
+@kernel(parallel=True)
+def _reach_along(src, r, axis, out):
+    """out = the cells within ``r`` cells along ``axis`` of a True cell of ``src`` (one axis of a cube
+    dilation). Each line keeps the index of the last True cell behind it and of the next ahead; the
+    loops run along k innermost, so every access is contiguous."""
+    n0, n1, n2 = src.shape
+    if axis == 2:
+        for i in prange(n0):
+            for j in range(n1):
+                last = -FAR
+                for k in range(n2):
+                    if src[i, j, k]:
+                        last = k
+                    out[i, j, k] = k - last <= r
+                nxt = FAR
+                for k in range(n2 - 1, -1, -1):
+                    if src[i, j, k]:
+                        nxt = k
+                    if nxt - k <= r:
+                        out[i, j, k] = True
+    else:
+        outer = n0 if axis == 1 else n1
+        m = n1 if axis == 1 else n0
+        for sp in prange(outer):
+            s = np.int64(sp)  # a prange index may be unsigned
+            mark = np.empty(n2, np.int64)
+            for half in range(2):
+                forward = half == 0
+                mark[:] = -FAR if forward else FAR
+                for step in range(m):
+                    a = np.int64(step if forward else m - 1 - step)
+                    i = s if axis == 1 else a
+                    j = a if axis == 1 else s
+                    for k in range(n2):
+                        if src[i, j, k]:
+                            mark[k] = a
+                        if forward:
+                            out[i, j, k] = a - mark[k] <= r
+                        elif mark[k] - a <= r:
+                            out[i, j, k] = True
+
+
+def dilate_cells(mask: np.ndarray, r: int) -> np.ndarray:
+    """The cells within ``r`` cells (Chebyshev) of a True cell of the boolean ``mask``: a cube dilation,
+    as scipy.ndimage.maximum_filter(mask, size=2r+1, mode="constant") gives, on the kernel threads."""
+    a = np.ascontiguousarray(mask, np.bool_)
+    if a.ndim != 3:
+        raise ValueError(f"mask must be 3D, got shape {a.shape}")
+    r = int(r)
+    if r <= 0 or a.size == 0:
+        return a.copy()
+    b, c = np.empty_like(a), np.empty_like(a)
+    _reach_along(a, r, 2, b)
+    _reach_along(b, r, 1, c)
+    _reach_along(c, r, 0, b)
+    return b
+
+
 def water_tiles(phi: np.ndarray) -> np.ndarray:
     """Boolean (tx, ty, tz): the tiles holding at least one water cell (φ < 0)."""
     wet = np.empty(tile_shape(phi.shape), dtype=np.bool_)

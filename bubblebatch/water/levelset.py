@@ -40,10 +40,10 @@ from pathlib import Path
 
 import numpy as np
 from numba import prange
-from scipy import ndimage
 
 from bubblebatch.jit import kernel
 
+from .grid import dilate_cells
 from .sampling import trilerp
 
 try:  # Debian's python3-openvdb; optional
@@ -382,9 +382,8 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     # closest points over the band (or out to NEAR_CELLS without one), by Jacobi passes over the
     # cells that can get one
     reach = NEAR_CELLS if cap == np.inf else max(int(np.ceil(cap - 1e-9)), 1)  # 6 dx / dx may round above 6
-    # the cells within `reach` (Chebyshev) of an interface cell: a cube dilation, done as three 1-D
-    # max filters (``reach`` 3x3x3 dilations give the same set at ~10x the cost)
-    near = ndimage.maximum_filter(frozen, size=2 * reach + 1, mode="constant", cval=False)
+    # the cells within `reach` (Chebyshev) of an interface cell: a cube dilation, one axis at a time
+    near = dilate_cells(frozen, reach)
     cells = np.flatnonzero(near).astype(np.int64)
     buf = (d2, cp2, nrm2, np.zeros(phi.shape, np.bool_))
     state = (d, cp, nrm, near.copy())  # before the first pass every cell counts as moved

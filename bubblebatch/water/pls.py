@@ -103,6 +103,15 @@ def _phi_and_escaped(phi, cx, cy, cz, inv_dx, x, sign, radius, phi_p, escaped):
         escaped[p] = sign[p] * f < 0.0 and abs(f) > radius[p]
 
 
+@kernel(parallel="auto")
+def _fit_radii(sign, phi_p, r_min, r_max, radius):
+    """r_p = clamp(s_p φ_p, r_min, r_max) where s_p φ_p >= 0 (the particle is on its own side)."""
+    for p in prange(sign.shape[0]):
+        sp = sign[p] * phi_p[p]
+        if sp >= 0.0:
+            radius[p] = min(max(sp, r_min), r_max)
+
+
 @kernel
 def _lower_corner(g, n):
     """The lower of the two cell centres around index-space coordinate ``g`` on an axis of n cells."""
@@ -373,9 +382,10 @@ class ParticleLevelSet:
         h = self.dx
         if phi_p is None:
             phi_p = self.phi_at(self._check_phi(phi), self.positions)
-        sp = self.signs * phi_p
-        ok = sp >= 0.0
-        self.radii = np.where(ok, np.clip(sp, self.params.r_min * h, self.params.r_max * h), self.radii)
+        radii = self.radii.copy()  # a new array: a caller may hold the old one
+        _fit_radii(self.signs, np.ascontiguousarray(phi_p, np.float64), self.params.r_min * h,
+                   self.params.r_max * h, radii)
+        self.radii = radii
 
     def correct(self, phi: np.ndarray, reinitialize: bool = True) -> np.ndarray:
         """Correct φ after its advection: correct, redistance, correct again, adjust the radii.

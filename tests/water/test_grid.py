@@ -188,3 +188,15 @@ def test_a_uniform_flow_extrapolates_exactly_and_stays_off_the_walls():
 def test_layers_cover_the_trace_of_each_scheme():
     assert layers_for(1.0, "sl") == 3
     assert layers_for(1.0, "bfecc") == 5
+
+
+def test_cube_dilation_matches_scipy_maximum_filter():
+    """grid.dilate_cells (the near band of redistancing, the extension's air band) is scipy's cube
+    dilation, also on axes shorter than the reach and on empty and full masks."""
+    rng = np.random.default_rng(3)
+    for shape in [(5, 6, 7), (1, 1, 9), (17, 3, 1), (30, 31, 29)]:
+        for p in (0.0, 0.002, 0.05, 1.0):
+            m = rng.random(shape) < p
+            for r in (1, 2, 6):
+                want = ndimage.maximum_filter(m, size=2 * r + 1, mode="constant", cval=False)
+                np.testing.assert_array_equal(G.dilate_cells(m, r), want)
