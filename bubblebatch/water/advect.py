@@ -45,6 +45,7 @@ from .sampling import (
 )  # fmt: skip
 
 SCHEMES = ("sl", "bfecc")
+AIR_SCRATCH = "air_"  # the prefix of the scratch names of the open-top copies (_with_air_above)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -436,14 +437,14 @@ def _with_air_above(q, u, v, w, dx, tiles, band, axis: int, scratch=None):
     def top(a):
         return np.take(a, [a.shape[axis] - 1], axis=axis)
 
-    q2 = grow("air_q", q, open_top_ghost(q, dx, axis))
-    u2, v2, w2 = (grow("air_" + name, c, top(c)) for name, c in zip("uvw", (u, v, w)))
+    q2 = grow(AIR_SCRATCH + "q", q, open_top_ghost(q, dx, axis))
+    u2, v2, w2 = (grow(AIR_SCRATCH + name, c, top(c)) for name, c in zip("uvw", (u, v, w)))
     if tiles is not None:
         mask = np.zeros(tile_shape(q2.shape), bool)
         mask[tuple(slice(0, m) for m in np.shape(tiles))] = tiles
         tiles = mask
     if band is not None:
-        grown = q2 if band.phi is q else grow("air_band", band.phi, open_top_ghost(band.phi, dx, axis))
+        grown = q2 if band.phi is q else grow(AIR_SCRATCH + "band", band.phi, open_top_ghost(band.phi, dx, axis))
         band = Band(grown, band.near, band.reach)
     return q2, u2, v2, w2, tiles, band
 
@@ -476,7 +477,7 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
         return _Advector(u, v, w, dx, dt, cells, tiles, band, scratch).advect(q, CELL, scheme)
     a = int(air_above)
     q2, u2, v2, w2, tiles2, band2 = _with_air_above(q, u, v, w, float(dx), tiles, band, a, scratch)
-    out = _Advector(u2, v2, w2, dx, dt, q2.shape, tiles2, band2, scratch).advect(q2, CELL, scheme, "air_out")
+    out = _Advector(u2, v2, w2, dx, dt, q2.shape, tiles2, band2, scratch).advect(q2, CELL, scheme, AIR_SCRATCH + "out")
     keep = [slice(None)] * 3
     keep[a] = slice(0, q.shape[a])
     return out[tuple(keep)].copy()  # C order, and never a view of the scratch

@@ -1,11 +1,12 @@
 """Work arrays kept from one substep to the next.
 
-A grid-sized temporary allocated afresh each substep costs more than the work it holds where the
+A grid-sized temporary allocated afresh for each call costs more than the work it holds where the
 water is small: the operating system maps and zeroes its pages on first touch (at 128³, six 17 MB
 BFECC temporaries held at once cost 3.5 ms a copy against 1.2 ms into memory already mapped). A
 ``Scratch`` keeps one flat float64 buffer per name, grown to the largest request, and hands out
-C-contiguous views of its first cells. Its arrays are temporaries only: nothing that outlives the
-call that asked for it may be one (a view is overwritten by the next request of that name).
+C-contiguous views of its first cells, so that the calls of one stage share them (the four fields
+of an advection). Its arrays are temporaries only: nothing that outlives the call that asked for it
+may be one (a view is overwritten by the next request of that name).
 """
 
 from __future__ import annotations
@@ -54,6 +55,11 @@ class Scratch:
         out = self.empty(name, a.shape)
         copy_into(out, a)
         return out
+
+    def release(self, prefix: str = "") -> None:
+        """Drop the buffers whose names start with ``prefix`` (all of them by default)."""
+        for name in [n for n in self._flat if n.startswith(prefix)]:
+            del self._flat[name]
 
     @property
     def nbytes(self) -> int:

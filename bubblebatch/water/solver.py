@@ -181,7 +181,10 @@ class WaterSolver:
         self._max_speed = max_water_speed(*self.grid.faces(), self._phi)
         self._layers = layers_for(s.cfl, s.advection)
         self._water_volume = None
-        self._scratch = Scratch()  # advection's temporaries, kept from substep to substep
+        # BFECC's five temporaries, shared by the four fields and kept from substep to substep: 41 B/cell
+        # more at the substep's peak (the projection), for no OS page faults in them (measured on a
+        # 25 %-full 128³ tank: advection 0.12 s a substep kept, 0.18 s released after each substep)
+        self._scratch = Scratch()
         # the last substep's pressure (Pa), the next solve's first guess
         self._pressure = None if _pressure is None else np.ascontiguousarray(_pressure, np.float64).copy()
         if self._pressure is not None and self._pressure.shape != shape:
@@ -311,6 +314,8 @@ class WaterSolver:
                                             scratch=self._scratch)
         phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi,
                                    air_above=s.up_axis if s.open_top else None, scratch=self._scratch)
+        # the open-top copies (advect._with_air_above) serve one call: kept, they would add 41 B/cell more
+        self._scratch.release(advect.AIR_SCRATCH)
         t2 = time.perf_counter()
         clock["advect"] = t2 - t1
         # 3. the surface: particle correction and periodic redistancing
