@@ -466,7 +466,8 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
     own value and stays water (on shots/dam_break.toml, 41 % of the initial water came in that way).
 
     ``scratch`` (scratch.Scratch): where the temporaries live, kept from call to call by a caller
-    that advects every substep; the result is the same with or without one.
+    that advects every substep (the open top's grown copies are released before returning); the
+    result is the same with or without one.
     """
     _check_scheme(scheme)
     u, v, w, cells = _check_mac(u, v, w)
@@ -480,7 +481,12 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
     out = _Advector(u2, v2, w2, dx, dt, q2.shape, tiles2, band2, scratch).advect(q2, CELL, scheme, AIR_SCRATCH + "out")
     keep = [slice(None)] * 3
     keep[a] = slice(0, q.shape[a])
-    return out[tuple(keep)].copy()  # C order, and never a view of the scratch
+    result = out[tuple(keep)].copy()  # C order, and never a view of the scratch
+    if scratch is not None:
+        # the grown copies serve this call alone: kept, they would add 41 B/cell to a substep's peak
+        # (the projection's) and save 0.012 s of page faults a substep in a 25 %-full 128³ tank
+        scratch.release(AIR_SCRATCH)
+    return result
 
 
 def advect_velocity(u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,

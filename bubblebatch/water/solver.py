@@ -314,8 +314,6 @@ class WaterSolver:
                                             scratch=self._scratch)
         phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi,
                                    air_above=s.up_axis if s.open_top else None, scratch=self._scratch)
-        # the open-top copies (advect._with_air_above) serve one call: kept, they would add 41 B/cell more
-        self._scratch.release(advect.AIR_SCRATCH)
         t2 = time.perf_counter()
         clock["advect"] = t2 - t1
         # 3. the surface: particle correction and periodic redistancing
