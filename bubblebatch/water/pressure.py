@@ -62,7 +62,7 @@ METHODS = ("mgpcg", "jacobi", "cg")
 # Small levels run serially: a parallel launch costs a thread barrier, and on shared cores a barrier can
 # cost a whole scheduler time slice. Every kernel below writes only its own cells (or its own row's
 # partial sum), so both builds give the same bits.
-PARALLEL_CELLS = 16384            # row kernels over fewer cells than this run serially
+PARALLEL_CELLS = 4096             # row and band kernels over fewer cells than this run serially
 PARALLEL_GRID = 8 * PARALLEL_CELLS  # grid kernels (labels, diagonals) over fewer padded cells than this
 
 
