@@ -629,12 +629,17 @@ def _unpad(rows, xp, scale, out):
 
 
 @kernel(parallel="auto")
-def _pad(rows, diag, q, scale, out):
-    # out = scale·q on the water cells of the rows (padded indices), 0 on the rows' other cells
+def _pad(rows, diag, q, q_prev, ratio, scale, out):
+    # out = scale·(q + ratio·(q - q_prev)) on the water cells of the rows (padded indices), 0 on the
+    # rows' other cells; ratio 0 gives scale·q exactly
     for t in prange(rows.shape[0]):
         ip, jp, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
         for kp in range(k0, k1):
-            out[ip, jp, kp] = q[ip - 1, jp - 1, kp - 1] * scale if diag[ip, jp, kp] > 0.0 else 0.0
+            if diag[ip, jp, kp] > 0.0:
+                a = q[ip - 1, jp - 1, kp - 1]
+                out[ip, jp, kp] = (a + ratio * (a - q_prev[ip - 1, jp - 1, kp - 1])) * scale
+            else:
+                out[ip, jp, kp] = 0.0
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -697,15 +702,18 @@ class PoissonSystem:
     def zeros(self) -> np.ndarray:
         return np.zeros(_padded(self.shape))
 
-    def pad(self, q: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    def pad(self, q: np.ndarray, scale: float = 1.0, q_prev: np.ndarray | None = None, ratio: float = 0.0) -> np.ndarray:
         """A cell field (nx, ny, nz), times ``scale``, as a padded vector, zero off the water cells
-        (written on the water's rows only: the cost follows the water)."""
+        (written on the water's rows only: the cost follows the water). With ``q_prev``, the field
+        extrapolated linearly, q + ratio·(q - q_prev)."""
         q = np.ascontiguousarray(q, np.float64)
-        if q.shape != self.shape:
-            raise ValueError(f"field has shape {q.shape}, the system {self.shape}")
+        prev = q if q_prev is None else np.ascontiguousarray(q_prev, np.float64)
+        for a in (q, prev):
+            if a.shape != self.shape:
+                raise ValueError(f"field has shape {a.shape}, the system {self.shape}")
         out = self.zeros()
         f = self.fine
-        _pad(f.rows, f.diag, q, float(scale), out, parallel=f.par)
+        _pad(f.rows, f.diag, q, prev, float(ratio) if q_prev is not None else 0.0, float(scale), out, parallel=f.par)
         return out
 
     def unpad(self, xp: np.ndarray, scale: float = 1.0) -> np.ndarray:
@@ -947,20 +955,23 @@ class ProjectResult:
 
 def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: bool = True, up_axis: int = 1,
             solid=None, theta_min: float = 0.01, tolerance: float = 1e-6, max_iterations: int = 200,
-            method: str = "mgpcg", gravity: float = 0.0, guess: np.ndarray | None = None) -> ProjectResult:
+            method: str = "mgpcg", gravity: float = 0.0, guess: np.ndarray | None = None,
+            guess_prev: np.ndarray | None = None, guess_ratio: float = 0.0) -> ProjectResult:
     """Make the MAC velocity (u, v, w) (m/s, modified in place) divergence-free in the water φ < 0.
 
     p = 0 on the free surface (ghost fluid, eq. 3), zero normal velocity on the box walls (the top too
     unless ``open_top``) and on ``solid`` cells. ``gravity`` (m/s², along minus ``up_axis``) is added to
     the water faces first, so body force and pressure act together in the split step. Faces not
     touching water are left as they are. ``guess``: an (nx, ny, nz) pressure (Pa) to start the solve
-    from, such as the last substep's (read on today's water cells only).
+    from, such as the last substep's (read on today's water cells only); with ``guess_prev``, the
+    one before it, the guess is extrapolated linearly in time: guess + guess_ratio·(guess - guess_prev),
+    guess_ratio = dt / the last substep's dt.
     """
     system = assemble(phi, dx, open_top=open_top, up_axis=up_axis, solid=solid, theta_min=theta_min)
     if gravity:
         add_body_force(system, (u, v, w)[up_axis], up_axis, -gravity * dt)
     b = rhs(system, u, v, w)
-    x0 = None if guess is None else system.pad(guess, dt / density)
+    x0 = None if guess is None else system.pad(guess, dt / density, guess_prev, guess_ratio)
     x, info = solve(system, b, method=method, tolerance=tolerance, max_iterations=max_iterations, x0=x0)
     apply_pressure(system, x, u, v, w)
     return ProjectResult(info, system, x, density / dt)

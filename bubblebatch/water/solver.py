@@ -48,6 +48,7 @@ from .grid import (
 )  # fmt: skip
 
 SURFACES = ("pls", "levelset")
+MAX_GUESS_RATIO = 2.0  # the pressure guess looks at most two of the last substep's lengths ahead
 
 
 @dataclass(frozen=True)
@@ -154,7 +155,8 @@ class WaterSolver:
     """
 
     def __init__(self, settings: WaterSettings, phi: np.ndarray, *, velocity=None, solid=None,
-                 _pls: pls.ParticleLevelSet | None = None, _steps: int = 0, _active=None, _pressure=None):
+                 _pls: pls.ParticleLevelSet | None = None, _steps: int = 0, _active=None, _pressure=None,
+                 _pressure_prev=None, _pressure_dt: float = 0.0):
         self.settings = s = settings
         shape = s.shape
         phi = np.ascontiguousarray(phi, np.float64)
@@ -185,10 +187,15 @@ class WaterSolver:
         # more at the substep's peak (the projection), for no OS page faults in them (measured on a
         # 25 %-full 128³ tank: advection 0.12 s a substep kept, 0.18 s released after each substep)
         self._scratch = Scratch()
-        # the last substep's pressure (Pa), the next solve's first guess
-        self._pressure = None if _pressure is None else np.ascontiguousarray(_pressure, np.float64).copy()
-        if self._pressure is not None and self._pressure.shape != shape:
-            raise ValueError(f"pressure has shape {self._pressure.shape}, expected {shape}")
+        # the pressure (Pa) of the last two substeps and the last one's dt: the next solve's first
+        # guess, extrapolated linearly in time (measured on the 64³ slosh: 7-8 iterations a solve
+        # against 9-10 from the last pressure alone)
+        self._pressure, self._pressure_prev = (
+            None if a is None else np.ascontiguousarray(a, np.float64).copy() for a in (_pressure, _pressure_prev))
+        for a in (self._pressure, self._pressure_prev):
+            if a is not None and a.shape != shape:
+                raise ValueError(f"pressure has shape {a.shape}, expected {shape}")
+        self._pressure_dt = float(_pressure_dt)
 
     @classmethod
     def from_shapes(cls, settings: WaterSettings, fill_level=None, boxes=(), spheres=(), meshes=(), **kw) -> WaterSolver:
@@ -290,6 +297,16 @@ class WaterSolver:
             band_phi = advect.Band(self._phi, cap, 0.0)
         return band_u, band_phi
 
+    def _pressure_guess(self, dt: float):
+        """The first guess of this substep's solve: (p^n, p^{n-1}, ratio) for p^n + ratio (p^n - p^{n-1}),
+        ratio = dt / dt^n (at most MAX_GUESS_RATIO: a long substep after a short one, such as the last
+        of a frame, would otherwise magnify the solver's error in the difference), or p^n alone."""
+        if not self.settings.pressure_warm_start or self._pressure is None:
+            return None, None, 0.0
+        if self._pressure_prev is None or not self._pressure_dt > 0.0:
+            return self._pressure, None, 0.0
+        return self._pressure, self._pressure_prev, min(dt / self._pressure_dt, MAX_GUESS_RATIO)
+
     def step(self, dt: float) -> None:
         """Advance the water by ``dt`` seconds (the caller keeps dt ≤ max_dt())."""
         s = self.settings
@@ -329,13 +346,15 @@ class WaterSolver:
         t3 = time.perf_counter()
         clock["surface"] = t3 - t2
         # 4.-5. gravity on the new water's faces, and the projection
+        guess, prev, ratio = self._pressure_guess(dt)
         result = pressure.project(
             un, vn, wn, phi, h, dt, s.density, open_top=s.open_top, up_axis=s.up_axis, solid=self.solid,
             theta_min=s.theta_min, tolerance=s.pressure_tolerance, max_iterations=s.pressure_max_iterations,
-            method=s.pressure_method, gravity=s.gravity, guess=self._pressure if s.pressure_warm_start else None,
+            method=s.pressure_method, gravity=s.gravity, guess=guess, guess_prev=prev, guess_ratio=ratio,
         )  # fmt: skip
         self.grid.u, self.grid.v, self.grid.w = un, vn, wn
-        self._pressure = result.pressure if s.pressure_warm_start else None
+        if s.pressure_warm_start:
+            self._pressure_prev, self._pressure, self._pressure_dt = self._pressure, result.pressure, dt
         self._phi = np.ascontiguousarray(phi)
         self.steps += 1
         self._water_volume = None
@@ -376,6 +395,9 @@ class WaterSolver:
             d["solid"] = self.solid.copy()
         if self._pressure is not None:
             d["pressure"] = self._pressure.copy()
+        if self._pressure_prev is not None:
+            d["pressure_prev"] = self._pressure_prev.copy()
+            d["pressure_dt"] = np.array(self._pressure_dt)
         if self.pls is not None:
             d.update({"pls_" + k: a for k, a in self.pls.to_arrays().items()})
         return d
@@ -395,7 +417,8 @@ class WaterSolver:
                 raise ValueError("water state lacks the particle level set")
             p = pls.ParticleLevelSet.from_arrays(sub)
         out = cls(settings, d["phi"], velocity=(d["u"], d["v"], d["w"]), solid=d.get("solid"), _pls=p,
-                  _steps=int(d["steps"]), _active=d["active"], _pressure=d.get("pressure"))
+                  _steps=int(d["steps"]), _active=d["active"], _pressure=d.get("pressure"),
+                  _pressure_prev=d.get("pressure_prev"), _pressure_dt=float(d.get("pressure_dt", 0.0)))
         if "max_speed" in d:
             out._max_speed = float(d["max_speed"])  # the CFL speed exactly as the step left it
         return out

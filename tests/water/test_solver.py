@@ -251,3 +251,28 @@ def test_each_pressure_solve_starts_from_the_last_substeps_pressure():
     scale = max(np.abs(cold.v).max(), 1e-12)
     assert np.abs(warm.v - cold.v).max() <= 1e-4 * scale
     assert "pressure" in warm.to_arrays() and "pressure" not in cold.to_arrays()
+    assert "pressure_prev" in warm.to_arrays() and "pressure_prev" not in cold.to_arrays()
+
+
+def test_the_pressure_guess_extrapolated_in_time_saves_iterations_and_keeps_the_flow(monkeypatch):
+    import bubblebatch.water.solver as solver
+
+    s = tank_settings(24, surface="levelset", advection="sl")
+    runs = {}
+    default = solver.MAX_GUESS_RATIO
+    for ratio in (default, 0.0):  # ratio 0: the last substep's pressure alone
+        monkeypatch.setattr(solver, "MAX_GUESS_RATIO", ratio)
+        ws = WaterSolver(s, sloshing_phi(s))
+        its = []
+        for k in range(16):
+            dt = 0.8 * ws.max_dt() if k % 5 else 0.1 * ws.max_dt()  # short substeps, as at a frame's end
+            ws.step(dt)
+            assert ws.last_stats()["pressure_converged"]
+            its.append(ws.last_stats()["pressure_iterations"])
+        runs[ratio] = (its, ws)
+    (ext, a), (last, b) = runs[default], runs[0.0]
+    assert ext[:2] == last[:2]  # no second pressure to extrapolate from yet
+    assert sum(ext[2:]) < sum(last[2:])
+    scale = max(np.abs(b.v).max(), 1e-12)
+    assert np.abs(a.v - b.v).max() <= 1e-4 * scale
+
