@@ -374,11 +374,14 @@ class WaterSolver:
             pls_particles=len(self.pls) if self.pls is not None else 0, pls_escaped=int(escaped), seconds=clock,
         )  # fmt: skip
 
-    def last_stats(self) -> dict:
+    def last_stats(self, volume: bool = True) -> dict:
         """Numbers of the last substep: pressure iterations and residual, active tiles, water volume (m³),
-        max speed (m/s), PLS particles, and seconds per stage."""
+        max speed (m/s), PLS particles, and seconds per stage. ``volume=False`` leaves the volume out:
+        it costs a pass over φ (a tenth of a 64³ substep), which a caller reading the solve's numbers
+        every substep need not pay."""
         d = asdict(self._stats)
-        d["water_volume"] = self.water_volume()
+        if volume:
+            d["water_volume"] = self.water_volume()
         return d
 
     # -- checkpoints ---------------------------------------------------------------------------------

@@ -73,7 +73,7 @@ class WaterStage:
                          centres, -forces * dt)
         self.solver.step(dt)
         self._wall += time.perf_counter() - t0
-        self._iterations.append(int(self.solver.last_stats()["pressure_iterations"]))
+        self._iterations.append(int(self.solver.last_stats(volume=False)["pressure_iterations"]))
 
     def finite(self) -> bool:
         s = self.solver

@@ -276,3 +276,30 @@ def test_the_pressure_guess_extrapolated_in_time_saves_iterations_and_keeps_the_
     scale = max(np.abs(b.v).max(), 1e-12)
     assert np.abs(a.v - b.v).max() <= 1e-4 * scale
 
+
+def test_the_water_stage_measures_the_volume_once_a_frame_not_every_substep(tmp_path, monkeypatch):
+    from bubblebatch.water import levelset
+    from bubblebatch.water.stage import WaterStage
+    from bubblebatch.model.particles import AirParticles
+    from bubblebatch.model.state import Clock, SimState
+    from bubblebatch.shot.load import parse_shot_text
+
+    text = """
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [0.08, 0.08, 0.08]
+voxel_size = 0.005
+[water]
+fill_level = 0.04
+"""
+    cfg = parse_shot_text(text, tmp_path / "t.toml", []).cfg
+    state = SimState(Clock(0, 0.0), AirParticles())
+    stage = WaterStage(cfg, state)
+    calls = []
+    real = levelset.water_volume
+    monkeypatch.setattr(levelset, "water_volume", lambda *a, **k: calls.append(1) or real(*a, **k))
+    for _ in range(3):
+        stage.step(state, stage.max_dt(state))
+    assert calls == []
+    stats = stage.frame_stats()["water"]
+    assert len(calls) == 1 and stats["water_volume"] > 0 and stats["pressure_iterations_max"] >= 0
