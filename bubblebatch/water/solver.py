@@ -189,7 +189,7 @@ class WaterSolver:
         self._scratch = Scratch()
         # the pressure (Pa) of the last two substeps and the last one's dt: the next solve's first
         # guess, extrapolated linearly in time (measured on the 64³ slosh: 7-8 iterations a solve
-        # against 9-10 from the last pressure alone)
+        # against 9 from the last pressure alone)
         self._pressure, self._pressure_prev = (
             None if a is None else np.ascontiguousarray(a, np.float64).copy() for a in (_pressure, _pressure_prev))
         for a in (self._pressure, self._pressure_prev):
