@@ -64,10 +64,13 @@ def _face_cells(i, j, k, axis, n):
 
 
 @kernel(parallel=True)
-def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, code):
-    """code = KNOWN on faces touching water, FIXED on wall and solid faces (value set to 0), else UNKNOWN."""
+def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, code, open_tile):
+    """code = KNOWN on faces touching water, FIXED on wall and solid faces (value set to 0), else UNKNOWN;
+    open_tile[t]: whether tile t has an UNKNOWN face (a tile of water and walls has none, and the
+    layers skip it)."""
     n = phi.shape
     for t in prange(tiles.shape[0]):
+        unknown = False
         i0, i1 = tile_range(tiles[t, 0], nt[0], q.shape[0])
         j0, j1 = tile_range(tiles[t, 1], nt[1], q.shape[1])
         k0, k1 = tile_range(tiles[t, 2], nt[2], q.shape[2])
@@ -87,6 +90,8 @@ def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, code):
                         continue
                     wet = (has_lo and phi[lo[0], lo[1], lo[2]] < 0.0) or (has_hi and phi[i, j, k] < 0.0)
                     code[i, j, k] = KNOWN if wet else UNKNOWN
+                    unknown = unknown or not wet
+        open_tile[t] = unknown
 
 
 @kernel
@@ -95,11 +100,16 @@ def _known_before(c, layer):
 
 
 @kernel(parallel=True)
-def _layer(q, code, layer, nt, tiles):
+def _layer(q, code, layer, nt, tiles, open_tile):
     """Layer ``layer`` >= 1: unknown faces with known neighbours take their mean (race-free: it reads
-    only faces known before this layer and writes only faces unknown before it)."""
+    only faces known before this layer and writes only faces unknown before it). Tiles without an
+    unknown face (``open_tile`` False) have nothing to do and are not visited; a tile whose last
+    unknown face becomes known is marked so."""
     sx, sy, sz = q.shape
     for t in prange(tiles.shape[0]):
+        if not open_tile[t]:
+            continue
+        unknown = False
         i0, i1 = tile_range(tiles[t, 0], nt[0], sx)
         j0, j1 = tile_range(tiles[t, 1], nt[1], sy)
         k0, k1 = tile_range(tiles[t, 2], nt[2], sz)
@@ -131,11 +141,16 @@ def _layer(q, code, layer, nt, tiles):
                     if m > 0:
                         q[i, j, k] = s / m
                         code[i, j, k] = KNOWN + layer
+                    else:
+                        unknown = True
+        open_tile[t] = unknown
 
 
 @kernel(parallel=True)
-def _clear_unreached(q, code, nt, tiles):
+def _clear_unreached(q, code, nt, tiles, open_tile):
     for t in prange(tiles.shape[0]):
+        if not open_tile[t]:
+            continue
         i0, i1 = tile_range(tiles[t, 0], nt[0], q.shape[0])
         j0, j1 = tile_range(tiles[t, 1], nt[1], q.shape[1])
         k0, k1 = tile_range(tiles[t, 2], nt[2], q.shape[2])
@@ -345,9 +360,10 @@ def extrapolate_velocity(u, v, w, phi, layers: int, tiles: np.ndarray | None = N
     sol = np.ascontiguousarray(solid, np.bool_) if use_solid else np.zeros((1, 1, 1), np.bool_)
     for axis, q in enumerate((u, v, w)):
         code = np.zeros(q.shape, np.int8)  # UNKNOWN; untouched pages outside the tiles stay unmapped
-        _mark(q, axis, phi, sol, use_solid, bool(open_top), int(up_axis), nt, tiles, code)
+        open_tile = np.empty(len(tiles), np.bool_)
+        _mark(q, axis, phi, sol, use_solid, bool(open_top), int(up_axis), nt, tiles, code, open_tile)
         for layer in range(1, int(layers) + 1):
-            _layer(q, code, layer, nt, tiles)
-        _clear_unreached(q, code, nt, tiles)
+            _layer(q, code, layer, nt, tiles, open_tile)
+        _clear_unreached(q, code, nt, tiles, open_tile)
     if band > 0:
         divergence_free_band(u, v, w, phi, min(int(band), int(layers)), solid=solid, open_top=open_top, up_axis=up_axis)
