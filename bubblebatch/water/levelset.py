@@ -11,7 +11,11 @@ Redistancing keeps the cells at the surface and recomputes everything else from 
      | |∇φ| - 1 | <= KEEP_TOL the cell is already a distance and keeps its value exactly: without
      that, redistancing a redistanced field moves the surface a little every time (the gradient
      reads neighbours that were themselves recomputed), which over a shot adds up to percent of
-     volume (measured: -4 % in 60 redistances of a 6-cell sphere; with it, 0);
+     volume (measured: -4 % in 60 redistances of a 6-cell sphere; with it, 0). On a curved surface
+     the stencil reads |∇φ| of an exact distance off 1 by up to about Σ_a (∂²φ/∂a²)² (cells; 0.1 on a
+     sphere of radius 4 cells), so the tolerance grows to KEEP_CURV times that, up to KEEP_CURV_MAX
+     (the curvature KMAX that a patch resolves; beyond it a kink, whose cells are rescaled): with
+     KEEP_TOL alone, 20 redistances moved a 4-cell sphere by 1.1 cells and grew it 0.8 %;
   2. out to NEAR_CELLS cells (or the narrow band), closest points are passed between neighbours
      (Tsai 2002, "Rapid and accurate computation of the distance function using grids", JCP 178),
      each standing for a small tangent-plane patch, by Jacobi passes (parallel, thread-count
@@ -56,6 +60,8 @@ MESH_EXACT_CELLS = 2.5  # initial_phi keeps the shapes' own distances within thi
 KEEP_TOL = 0.05  # interface cells with | |∇φ| - 1 | <= KEEP_TOL are already distances: kept as they are
 NEAR_CELLS = 4  # closest points are carried this many cells (Chebyshev) out from the interface
 KMAX = 0.25  # largest curvature (1/cells) a closest point's patch is given
+KEEP_CURV = 1.0  # ... or with | |∇φ| - 1 | <= KEEP_CURV Σ_a (∂²φ/∂a²)² (cells): the slope's own error at a curved surface
+KEEP_CURV_MAX = 2.0 * KMAX**2  # ... at most that allowance on a sphere of the largest curvature resolved
 DISC = 0.5  # radius (cells) of the tangent-plane patch that each closest point stands for
 
 
@@ -122,7 +128,8 @@ def _sphere_curvature(phi, i, j, k):
 @kernel(parallel=True)
 def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
     """Cells with any of their 26 neighbours of the other sign (or φ = 0) get d = |φ| / |∇φ| (in
-    cells; the sub-cell fix of Russo & Smereka 2000), or d = |φ| unchanged where |∇φ| is within ``tol`` of 1
+    cells; the sub-cell fix of Russo & Smereka 2000), or d = |φ| unchanged where |∇φ| is within ``tol`` of 1,
+    or of the slope's own error at the cell's curvature (see the module's docstring; ``tol`` 0: never)
     (already a distance: redistancing it again must not move it), the closest point cp = x - d n
     (index space) and the unit normal n = ∇φ / |∇φ|; all other cells get d = +inf (and cp, nrm are
     left as they were: nothing reads them where d is inf). Written to both (d, cp, nrm) and (d2, cp2,
@@ -149,18 +156,21 @@ def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
                 pp = phi[i + 1, j, k] if hp else p
                 cross = (hm and p * pm <= 0.0) or (hp and p * pp <= 0.0)
                 cx, rx, mx = _diff(pm, p, pp, hm, hp)
+                s2 = (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0  # squared second differences, 0 at a wall
                 hm = j > 0
                 hp = j < ny - 1
                 pm = phi[i, j - 1, k] if hm else p
                 pp = phi[i, j + 1, k] if hp else p
                 cross = cross or (hm and p * pm <= 0.0) or (hp and p * pp <= 0.0)
                 cy, ry, my = _diff(pm, p, pp, hm, hp)
+                s2 += (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0
                 hm = k > 0
                 hp = k < nz - 1
                 pm = phi[i, j, k - 1] if hm else p
                 pp = phi[i, j, k + 1] if hp else p
                 cross = cross or (hm and p * pm <= 0.0) or (hp and p * pp <= 0.0)
                 cz, rz, mz = _diff(pm, p, pp, hm, hp)
+                s2 += (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0
                 if not cross:
                     # or towards an edge or corner neighbour
                     for a in range(max(i - 1, 0), min(i + 2, nx)):
@@ -178,7 +188,11 @@ def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
                     cx, cy, cz = mx, my, mz  # a perfect kink: the normal from one-sided differences
                     c2 = cx * cx + cy * cy + cz * cz
                 cn = math.sqrt(c2)
-                dist = abs(p) / h if abs(g - h) <= tol * h else abs(p) / g
+                # already a distance if |∇φ| is 1 to within the tolerance, or to within what the stencil
+                # itself reads off an exact distance at this curvature (KEEP_CURV Σ (∂²φ/∂a²)², cells),
+                # up to the curvature KMAX that a patch resolves (beyond: a kink, not a curved distance)
+                keep = tol > 0.0 and abs(g - h) <= max(tol, min(KEEP_CURV * s2 / (h * h), KEEP_CURV_MAX)) * h
+                dist = abs(p) / h if keep else abs(p) / g
                 sd = dist if p > 0.0 else -dist
                 kap = 0.0
                 if 0 < i < nx - 1 and 0 < j < ny - 1 and 0 < k < nz - 1:
@@ -415,7 +429,8 @@ def redistance(
     ``width`` (m), if given, is a narrow band: |φ| is capped at ``width``, and only the bounding box of
     the surface grown by the band is computed. Without it the whole grid is filled; ``max_rounds``
     bounds the rounds of fast sweeping beyond NEAR_CELLS (it stops earlier once converged). Interface
-    cells where |∇φ| is within ``keep_tol`` of 1 keep their values (0 rescales them all). A grid
+    cells where |∇φ| is within ``keep_tol`` of 1 (or of the curvature's allowance, KEEP_CURV) keep their
+    values (0 rescales them all). A grid
     without a zero crossing is returned as ±``width`` (±inf without a width) with φ's sign.
     """
     phi = np.ascontiguousarray(phi, dtype=np.float64)

@@ -7,6 +7,8 @@ import pytest
 import trimesh
 
 from bubblebatch.water.levelset import (
+    KEEP_CURV,
+    KEEP_CURV_MAX,
     _interface_points,
     box_sdf,
     cell_centres,
@@ -50,6 +52,14 @@ def ref_slope2(phi, axis):
     return np.moveaxis(r2, 0, axis)
 
 
+def ref_second_difference2(phi, axis):
+    """Squared second difference along one axis (φ's units), 0 at the walls."""
+    p = np.moveaxis(phi, axis, 0)
+    out = np.zeros_like(p)
+    out[1:-1] = (p[2:] - 2.0 * p[1:-1] + p[:-2]) ** 2
+    return np.moveaxis(out, 0, axis)
+
+
 def test_interface_kernel_matches_numpy_reference():
     rng = np.random.default_rng(21)
     h = 0.1
@@ -72,11 +82,15 @@ def test_interface_kernel_matches_numpy_reference():
     ijk = np.stack(np.meshgrid(*[np.arange(s) for s in phi.shape], indexing="ij"), -1)
     want_cp = ijk - (np.sign(phi) * np.abs(phi) / slope)[..., None] * n
     np.testing.assert_allclose(cp[frozen], want_cp[frozen], rtol=0, atol=1e-12)
-    # cells whose |∇φ| is within the tolerance of 1 are kept as they are, the others rescaled
+    # cells whose |∇φ| is within the tolerance of 1, or of the stencil's own error at their curvature
+    # (KEEP_CURV Σ (∂²φ/∂a²)², cells, 0 along an axis at a wall, at most KEEP_CURV_MAX), are kept as they
+    # are, the others rescaled
     exact = sphere_sdf((12, 11, 10), O, h, (0.6, 0.5, 0.5), 0.3)
     _interface_points(exact, h, 0.05, d, cp, nrm, d2, cp2, nrm2)
     slope = np.sqrt(sum(ref_slope2(exact, ax) for ax in range(3))) / h
-    keep = np.abs(slope - 1.0) <= 0.05
+    curv2 = sum(ref_second_difference2(exact, ax) for ax in range(3)) / h**2
+    keep = np.abs(slope - 1.0) <= np.maximum(0.05, np.minimum(KEEP_CURV * curv2, KEEP_CURV_MAX))
+    assert (keep & frozen & (np.abs(slope - 1.0) > 0.05)).sum() > 0  # the curvature's allowance is exercised
     assert (keep & frozen).sum() > 0.5 * frozen.sum()
     want = np.where(keep, np.abs(exact) / h, np.abs(exact) / (slope * h))
     np.testing.assert_allclose(d[frozen], want[frozen], rtol=1e-12)
@@ -100,8 +114,11 @@ def test_redistancing_a_doubled_sphere_restores_unit_gradient_and_keeps_the_surf
     assert np.abs(out - exact).max() < 1.5 * DX
 
 
-def test_redistancing_over_and_over_leaves_the_surface_where_it_is():
-    exact = sphere_sdf((N, N, N), O, DX, (0.5, 0.52, 0.47), 0.16)  # radius 6.4 cells
+@pytest.mark.parametrize("centre, radius", [((0.5, 0.52, 0.47), 0.16), ((0.43, 0.51, 0.55), 0.1)])
+def test_redistancing_over_and_over_leaves_the_surface_where_it_is(centre, radius):
+    # radius 6.4 and 4 cells: on the smaller the slope of an exact distance is up to 10 % off 1 at some
+    # surface cells; rescaled, they moved the sphere 1.1 cells and grew it 0.8 % in 20 redistances
+    exact = sphere_sdf((N, N, N), O, DX, centre, radius)
     once = redistance(exact, DX, width=5 * DX)
     again = once
     for _ in range(20):
