@@ -239,12 +239,13 @@ def _carry_points(cells, frozen, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
     its 26 neighbours (closest-point propagation, Tsai 2002). Reads (d0, cp0, n0), writes (d1, cp1,
     n1) at its own cell only, so the bits do not depend on the thread count.
 
-    ``moved0`` marks the cells whose patch changed in the previous pass (all, before the first). A
-    cell already holds the nearest of the patches its neighbours held before the previous pass, so
-    only the neighbours that moved can offer a nearer one: the others are not measured (the result
-    is the same, ties included, since only a strictly nearer patch replaces the cell's own). A cell
-    with no moved neighbour keeps its value, which both buffers already hold (it did not move
-    either), so nothing is written. ``moved1`` gets this pass's marks.
+    ``moved0`` marks the cells whose patch changed in the previous pass (the interface cells, before
+    the first). A cell already holds the nearest of the patches its neighbours held before the
+    previous pass, so only the neighbours that moved can offer a nearer one: the others are not
+    measured (the result is the same, ties included, since only a strictly nearer patch replaces the
+    cell's own). A cell with no moved neighbour keeps its value, which both buffers already hold (it
+    did not move either), so nothing is written and the caller need not list it. ``moved1`` gets
+    this pass's marks at the listed cells; the caller clears it elsewhere.
     """
     nx, ny, nz = d0.shape
     for q in prange(cells.shape[0]):
@@ -398,12 +399,16 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     reach = NEAR_CELLS if cap == np.inf else max(int(np.ceil(cap - 1e-9)), 1)  # 6 dx / dx may round above 6
     # the cells within `reach` (Chebyshev) of an interface cell: a cube dilation, one axis at a time
     near = dilate_cells(frozen, reach)
-    cells = np.flatnonzero(near).astype(np.int64)
+    free = near & ~frozen
     buf = (d2, cp2, nrm2, np.zeros(phi.shape, np.bool_))
-    state = (d, cp, nrm, near.copy())  # before the first pass every cell counts as moved
+    state = (d, cp, nrm, frozen.copy())  # before the first pass the interface cells offer their points
     # reach passes give every cell of `near` a value; without a band its outer layers are the
     # boundary of the sweeping below, so two more passes let them find their best closest point
     for _ in range(reach if cap < np.inf else reach + 2):
+        # a pass visits only the cells beside one that moved in the last (no other can change; on a
+        # 64³ slosh 10-34 k of the band's 68 k cells), and clears the marks it does not write
+        cells = np.flatnonzero(dilate_cells(state[3], 1) & free).astype(np.int64)
+        buf[3][...] = False
         _carry_points(cells, frozen, *state, *buf)
         state, buf = buf, state
     d = state[0]
