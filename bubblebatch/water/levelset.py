@@ -125,6 +125,18 @@ def _sphere_curvature(phi, i, j, k):
     return min(max(kappa, -KMAX), KMAX)
 
 
+@kernel(inline=True)
+def _beside_other_sign(phi, i, j, k, p):
+    """Whether any of the 26 neighbours of cell (i, j, k), of value p != 0, has the other sign or 0."""
+    nx, ny, nz = phi.shape
+    for a in range(max(i - 1, 0), min(i + 2, nx)):
+        for b in range(max(j - 1, 0), min(j + 2, ny)):
+            for c in range(max(k - 1, 0), min(k + 2, nz)):
+                if p * phi[a, b, c] <= 0.0:
+                    return True
+    return False
+
+
 @kernel(parallel=True)
 def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
     """Cells with any of their 26 neighbours of the other sign (or φ = 0) get d = |φ| / |∇φ| (in
@@ -150,36 +162,26 @@ def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
                     for e in range(4):
                         nrm[i, j, k, e] = nrm2[i, j, k, e] = 0.0
                     continue
+                if not _beside_other_sign(phi, i, j, k, p):
+                    continue
                 hm = i > 0
                 hp = i < nx - 1
                 pm = phi[i - 1, j, k] if hm else p
                 pp = phi[i + 1, j, k] if hp else p
-                cross = (hm and p * pm <= 0.0) or (hp and p * pp <= 0.0)
                 cx, rx, mx = _diff(pm, p, pp, hm, hp)
                 s2 = (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0  # squared second differences, 0 at a wall
                 hm = j > 0
                 hp = j < ny - 1
                 pm = phi[i, j - 1, k] if hm else p
                 pp = phi[i, j + 1, k] if hp else p
-                cross = cross or (hm and p * pm <= 0.0) or (hp and p * pp <= 0.0)
                 cy, ry, my = _diff(pm, p, pp, hm, hp)
                 s2 += (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0
                 hm = k > 0
                 hp = k < nz - 1
                 pm = phi[i, j, k - 1] if hm else p
                 pp = phi[i, j, k + 1] if hp else p
-                cross = cross or (hm and p * pm <= 0.0) or (hp and p * pp <= 0.0)
                 cz, rz, mz = _diff(pm, p, pp, hm, hp)
                 s2 += (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0
-                if not cross:
-                    # or towards an edge or corner neighbour
-                    for a in range(max(i - 1, 0), min(i + 2, nx)):
-                        for b in range(max(j - 1, 0), min(j + 2, ny)):
-                            for c in range(max(k - 1, 0), min(k + 2, nz)):
-                                if p * phi[a, b, c] <= 0.0:
-                                    cross = True
-                if not cross:
-                    continue
                 g = math.sqrt(rx + ry + rz)  # |∇φ| h
                 if g == 0.0:
                     continue  # flat around a corner crossing: left to the propagation
