@@ -449,6 +449,20 @@ def _with_air_above(q, u, v, w, dx, tiles, band, axis: int, scratch=None):
     return q2, u2, v2, w2, tiles, band
 
 
+def _reaches_top(tiles, cells, axis: int) -> bool:
+    """Whether an advection on the tile mask ``tiles`` (None: all) can read above the top along ``axis``.
+
+    The passes compute samples in the tiles dilated by at most two (``_Advector._rows``), and a trace
+    with its stencil reaches at most cfl + 1 <= 5 cells from its sample (WaterSettings.cfl <= 4), so
+    with no tile of the mask dilated by three in the top layer of tiles, no read comes within a tile
+    of the top: the air above it is never read, and advecting without it gives the same bits."""
+    if tiles is None:
+        return True
+    nt = tile_shape(cells)
+    wide = _dilated(tiles, nt, 3)
+    return bool(np.take(wide, [nt[axis] - 1], axis=axis).any())
+
+
 def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,
                   band: Band | None = None, air_above: int | None = None,
                   scratch: work.Scratch | None = None) -> np.ndarray:
@@ -464,6 +478,8 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
     top cells themselves. Sampling clamps to the outermost samples, which is right at a wall but turns
     an open top into an inflow: water falling away from the top traces back above the box, reads its
     own value and stays water (on shots/dam_break.toml, 41 % of the initial water came in that way).
+    Where no trace can come near the top (``_reaches_top``: no tile within three of it) the air is
+    not added, which saves copying the four fields a layer taller.
 
     ``scratch`` (scratch.Scratch): where the temporaries live, kept from call to call by a caller
     that advects every substep (the open top's grown copies are released before returning); the
@@ -474,7 +490,7 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
     q = np.ascontiguousarray(q, dtype=np.float64)
     if q.shape != cells:
         raise ValueError(f"scalar has shape {q.shape}, the MAC grid has {cells} cells")
-    if air_above is None:
+    if air_above is None or not _reaches_top(tiles, cells, int(air_above)):
         return _Advector(u, v, w, dx, dt, cells, tiles, band, scratch).advect(q, CELL, scheme)
     a = int(air_above)
     q2, u2, v2, w2, tiles2, band2 = _with_air_above(q, u, v, w, float(dx), tiles, band, a, scratch)

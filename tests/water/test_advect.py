@@ -262,3 +262,37 @@ def test_a_kept_scratch_changes_no_bit_and_hands_out_no_result():
     assert sc.nbytes > 0
     for got, want in kept:
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("scheme", ["sl", "bfecc"])
+def test_an_open_top_out_of_the_traces_reach_adds_no_air_and_changes_no_bit(scheme, monkeypatch):
+    """With no tile within three of the top (the traces reach at most cfl + 1 = 5 cells), advecting
+    φ without the air layer above the top gives the bits of advecting with it; near the top the air
+    is added, and there it matters."""
+    from bubblebatch.water import advect
+
+    rng = np.random.default_rng(5)
+    shape, dx = (16, 48, 16), 0.05
+    u, v, w = random_mac(rng, shape, scale=0.1)
+    v -= 1.0  # falling: the traces start above their samples
+    dt = 4.0 * dx / max(np.abs(c).max() for c in (u, v, w))  # cfl 4, the largest a water shot allows
+    y = (np.arange(shape[1]) + 0.5) * dx
+    phi = np.broadcast_to((y - 2.2)[None, :, None], shape).copy()  # air in the top 4 cells
+    grown = []
+    real = advect._with_air_above
+    monkeypatch.setattr(advect, "_with_air_above", lambda *a, **k: grown.append(1) or real(*a, **k))
+    top = np.zeros(tile_shape(shape), dtype=bool)
+    top[:, -1, :] = True
+    with_air = advect_scalar(phi, u, v, w, ORIGIN, dx, dt, scheme, tiles=top, air_above=1)
+    assert len(grown) == 1
+    assert np.abs(with_air - advect_scalar(phi, u, v, w, ORIGIN, dx, dt, scheme, tiles=top)).max() > 0.5 * dx
+    low = np.zeros(tile_shape(shape), dtype=bool)
+    low[:, :2, :] = True  # tiles 0-1 of 6: dilated by three, still below the top one
+    got = advect_scalar(phi, u, v, w, ORIGIN, dx, dt, scheme, tiles=low, air_above=1)
+    assert len(grown) == 1
+    monkeypatch.setattr(advect, "_reaches_top", lambda *a: True)
+    want = advect_scalar(phi, u, v, w, ORIGIN, dx, dt, scheme, tiles=low, air_above=1)
+    assert len(grown) == 2
+    np.testing.assert_array_equal(got, want)
+    monkeypatch.undo()
+    assert advect._reaches_top(np.roll(low, 1, axis=1), shape, 1)  # tiles 1-2: three from the top
