@@ -119,47 +119,44 @@ def _lower_corner(g, n):
 
 
 @kernel
-def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plus, phi_minus):
-    """Fold the spheres of the escaped particles into φ+ and φ- (copies of φ) on their 8 surrounding
-    cell centres, then merge the two there into φ+.
+def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plus, phi_minus, out):
+    """Fold the spheres of the escaped particles into φ+ and φ- on their 8 surrounding cell centres,
+    then merge the two there into ``out`` (a copy of φ). φ+ and φ- are scratch: only those cells are
+    written (first with φ) and read, so the two cost nothing elsewhere.
 
     Serial: max and min are order-independent, so the result is the same in any order; escaped
     particles are few. (cx, cy, cz) is the world position of cell centre (0, 0, 0).
     """
     nx, ny, nz = phi.shape
     inv_dx = 1.0 / dx
-    for e in range(escaped.shape[0]):
-        p = escaped[e]
-        px, py, pz = x[p, 0], x[p, 1], x[p, 2]
-        i0 = _lower_corner((px - cx) * inv_dx, nx)
-        j0 = _lower_corner((py - cy) * inv_dx, ny)
-        k0 = _lower_corner((pz - cz) * inv_dx, nz)
-        s = sign[p]
-        r = radius[p]
-        for i in range(i0, min(i0 + 2, nx)):
-            for j in range(j0, min(j0 + 2, ny)):
-                for k in range(k0, min(k0 + 2, nz)):
-                    ddx = cx + i * dx - px
-                    ddy = cy + j * dx - py
-                    ddz = cz + k * dx - pz
-                    phi_p = s * (r - np.sqrt(ddx * ddx + ddy * ddy + ddz * ddz))  # sphere of the particle
-                    if s > 0:
-                        phi_plus[i, j, k] = max(phi_plus[i, j, k], phi_p)
-                    else:
-                        phi_minus[i, j, k] = min(phi_minus[i, j, k], phi_p)
-    # φ = φ+ where |φ+| <= |φ-|, else φ- (the union of the two corrections), into φ+; elsewhere both
-    # are φ. Merging a cell twice gives the same.
-    for e in range(escaped.shape[0]):
-        p = escaped[e]
-        i0 = _lower_corner((x[p, 0] - cx) * inv_dx, nx)
-        j0 = _lower_corner((x[p, 1] - cy) * inv_dx, ny)
-        k0 = _lower_corner((x[p, 2] - cz) * inv_dx, nz)
-        for i in range(i0, min(i0 + 2, nx)):
-            for j in range(j0, min(j0 + 2, ny)):
-                for k in range(k0, min(k0 + 2, nz)):
-                    a = phi_plus[i, j, k]
-                    b = phi_minus[i, j, k]
-                    phi_plus[i, j, k] = a if abs(a) <= abs(b) else b
+    for stage in range(3):
+        for e in range(escaped.shape[0]):
+            p = escaped[e]
+            px, py, pz = x[p, 0], x[p, 1], x[p, 2]
+            i0 = _lower_corner((px - cx) * inv_dx, nx)
+            j0 = _lower_corner((py - cy) * inv_dx, ny)
+            k0 = _lower_corner((pz - cz) * inv_dx, nz)
+            s = sign[p]
+            r = radius[p]
+            for i in range(i0, min(i0 + 2, nx)):
+                for j in range(j0, min(j0 + 2, ny)):
+                    for k in range(k0, min(k0 + 2, nz)):
+                        if stage == 0:
+                            phi_plus[i, j, k] = phi_minus[i, j, k] = phi[i, j, k]
+                        elif stage == 1:
+                            ddx = cx + i * dx - px
+                            ddy = cy + j * dx - py
+                            ddz = cz + k * dx - pz
+                            phi_p = s * (r - np.sqrt(ddx * ddx + ddy * ddy + ddz * ddz))  # the particle's sphere
+                            if s > 0:
+                                phi_plus[i, j, k] = max(phi_plus[i, j, k], phi_p)
+                            else:
+                                phi_minus[i, j, k] = min(phi_minus[i, j, k], phi_p)
+                        else:
+                            # φ = φ+ where |φ+| <= |φ-|, else φ- (the union of the two corrections)
+                            a = phi_plus[i, j, k]
+                            b = phi_minus[i, j, k]
+                            out[i, j, k] = a if abs(a) <= abs(b) else b
 
 
 @kernel
@@ -367,14 +364,13 @@ class ParticleLevelSet:
         self.last_escaped = len(idx)
         if len(idx) == 0:
             return phi.copy()
-        phi_plus = phi.copy()
-        phi_minus = phi.copy()
+        out = phi.copy()
         c = self._centre0
         _correct_from_escaped(
             phi, self.positions, self.radii, self.signs, idx.astype(np.int64), c[0], c[1], c[2], self.dx,
-            phi_plus, phi_minus,
+            np.empty(phi.shape), np.empty(phi.shape), out,
         )  # fmt: skip
-        return phi_plus
+        return out
 
     def adjust_radii(self, phi: np.ndarray, phi_p: np.ndarray | None = None) -> None:
         """r_p = clamp(s_p φ(x_p), r_min, r_max) for the particles that have not escaped (Enright 2002).
