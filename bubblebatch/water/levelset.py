@@ -57,11 +57,14 @@ except ImportError:  # pragma: no cover - depends on the machine
 
 MESH_BACKENDS = ("auto", "openvdb", "numba")
 MESH_EXACT_CELLS = 2.5  # initial_phi keeps the shapes' own distances within this many cells (< band 3)
-KEEP_TOL = 0.05  # interface cells with | |∇φ| - 1 | <= KEEP_TOL are already distances: kept as they are
 NEAR_CELLS = 4  # closest points are carried this many cells (Chebyshev) out from the interface
 KMAX = 0.25  # largest curvature (1/cells) a closest point's patch is given
-KEEP_CURV = 1.0  # ... or with | |∇φ| - 1 | <= KEEP_CURV Σ_a (∂²φ/∂a²)² (cells): the slope's own error at a curved surface
-KEEP_CURV_MAX = 2.0 * KMAX**2  # ... at most that allowance on a sphere of the largest curvature resolved
+# interface cells with | |∇φ| - 1 | <= max(KEEP_TOL, min(KEEP_CURV Σ_a (∂²φ/∂a²)², KEEP_CURV_MAX)) (∂²φ/∂a²
+# in 1/cells) are already distances, kept as they are: the curvature term is the slope's own error on an
+# exact distance, up to the largest curvature a patch resolves
+KEEP_TOL = 0.05
+KEEP_CURV = 1.0
+KEEP_CURV_MAX = 2.0 * KMAX**2
 DISC = 0.5  # radius (cells) of the tangent-plane patch that each closest point stands for
 
 
@@ -140,9 +143,9 @@ def _beside_other_sign(phi, i, j, k, p):
 @kernel(parallel=True)
 def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
     """Cells with any of their 26 neighbours of the other sign (or φ = 0) get d = |φ| / |∇φ| (in
-    cells; the sub-cell fix of Russo & Smereka 2000), or d = |φ| unchanged where |∇φ| is within ``tol`` of 1,
-    or of the slope's own error at the cell's curvature (see the module's docstring; ``tol`` 0: never)
-    (already a distance: redistancing it again must not move it), the closest point cp = x - d n
+    cells; the sub-cell fix of Russo & Smereka 2000), or d = |φ| unchanged where |∇φ| is within ``tol``
+    of 1 or within the curvature's allowance (KEEP_CURV; none if ``tol`` is 0): already a distance,
+    which redistancing again must not move. Such a cell also gets the closest point cp = x - d n
     (index space) and the unit normal n = ∇φ / |∇φ|; all other cells get d = +inf (and cp, nrm are
     left as they were: nothing reads them where d is inf). Written to both (d, cp, nrm) and (d2, cp2,
     nrm2), the two buffers of the closest-point passes."""
@@ -436,9 +439,9 @@ def redistance(
     ``width`` (m), if given, is a narrow band: |φ| is capped at ``width``, and only the bounding box of
     the surface grown by the band is computed. Without it the whole grid is filled; ``max_rounds``
     bounds the rounds of fast sweeping beyond NEAR_CELLS (it stops earlier once converged). Interface
-    cells where |∇φ| is within ``keep_tol`` of 1 (or of the curvature's allowance, KEEP_CURV) keep their
-    values (0 rescales them all). A grid
-    without a zero crossing is returned as ±``width`` (±inf without a width) with φ's sign.
+    cells where |∇φ| is within ``keep_tol`` of 1, or within the curvature's allowance (KEEP_CURV), keep
+    their values (``keep_tol`` 0 rescales them all). A grid without a zero crossing is returned as
+    ±``width`` (±inf without a width) with φ's sign.
     """
     phi = np.ascontiguousarray(phi, dtype=np.float64)
     if phi.ndim != 3:
