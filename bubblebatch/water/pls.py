@@ -67,9 +67,11 @@ def _clamp3(x, y, z, lo, hi):
 
 
 @kernel(parallel=True)
-def _advect_particles(x, u, v, w, ox, oy, oz, inv_dx, dt, lo, hi):
+def _advect_particles(x, u, v, w, ox, oy, oz, inv_dx, dt, lo, hi, top_axis):
     """Third-order TVD Runge-Kutta (Shu & Osher 1988) through the MAC velocity, frozen over dt;
-    positions stay inside the domain box [lo, hi]. One particle per iteration, in place."""
+    positions stay inside the domain box [lo, hi]. One particle per iteration, in place. Returns how
+    many end on the top face hi along ``top_axis`` (0 if it is -1)."""
+    on_top = 0
     for p in prange(x.shape[0]):
         x0, y0, z0 = x[p, 0], x[p, 1], x[p, 2]
         a, b, c = velocity_at(u, v, w, ox, oy, oz, inv_dx, x0, y0, z0)
@@ -91,6 +93,9 @@ def _advect_particles(x, u, v, w, ox, oy, oz, inv_dx, dt, lo, hi):
         x[p, 0] = x3
         x[p, 1] = y3
         x[p, 2] = z3
+        if top_axis >= 0 and x[p, top_axis] >= hi[top_axis]:
+            on_top += 1
+    return on_top
 
 
 @kernel(parallel=True)
@@ -333,17 +338,17 @@ class ParticleLevelSet:
         """
         if len(self) == 0:
             return
-        _advect_particles(
+        top = -1 if outflow_axis is None else int(outflow_axis)
+        on_top = _advect_particles(
             self.positions, np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64),
             np.ascontiguousarray(w, dtype=np.float64), self.origin[0], self.origin[1], self.origin[2],
-            1.0 / self.dx, float(dt), self._lo, self._hi,
+            1.0 / self.dx, float(dt), self._lo, self._hi, np.int64(top),
         )  # fmt: skip
-        if outflow_axis is not None:
-            keep = self.positions[:, int(outflow_axis)] < self._hi[int(outflow_axis)]
-            if not keep.all():
-                self.positions = np.ascontiguousarray(self.positions[keep])
-                self.radii = self.radii[keep]
-                self.signs = self.signs[keep]
+        if on_top:
+            keep = self.positions[:, top] < self._hi[top]
+            self.positions = np.ascontiguousarray(self.positions[keep])
+            self.radii = self.radii[keep]
+            self.signs = self.signs[keep]
         self.substeps += 1
 
     def escaped(self, phi: np.ndarray) -> np.ndarray:
