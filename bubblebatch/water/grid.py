@@ -232,6 +232,24 @@ def _reach_along(src, r, axis, out):
                             out[i, j, k] = True
 
 
+@kernel(parallel=True)
+def _next_to_along(src, axis, out):
+    """out = src or its neighbour either side along ``axis`` (one axis of a one-cell cube dilation):
+    the loops have no branch on the data, so they vectorise."""
+    n0, n1, n2 = src.shape
+    for i in prange(n0):
+        for j in range(n1):
+            for k in range(n2):
+                hit = src[i, j, k]
+                if axis == 0:
+                    hit = hit | (i > 0 and src[i - 1, j, k]) | (i < n0 - 1 and src[i + 1, j, k])
+                elif axis == 1:
+                    hit = hit | (j > 0 and src[i, j - 1, k]) | (j < n1 - 1 and src[i, j + 1, k])
+                else:
+                    hit = hit | (k > 0 and src[i, j, k - 1]) | (k < n2 - 1 and src[i, j, k + 1])
+                out[i, j, k] = hit
+
+
 def dilate_cells(mask: np.ndarray, r: int) -> np.ndarray:
     """The cells within ``r`` cells (Chebyshev) of a True cell of the boolean ``mask``: a cube dilation,
     as scipy.ndimage.maximum_filter(mask, size=2r+1, mode="constant") gives, on the kernel threads."""
@@ -242,6 +260,11 @@ def dilate_cells(mask: np.ndarray, r: int) -> np.ndarray:
     if r <= 0 or a.size == 0:
         return a.copy()
     b, c = np.empty_like(a), np.empty_like(a)
+    if r == 1:  # the closest-point passes' lists: a cheaper kernel than the general reach
+        _next_to_along(a, 2, b)
+        _next_to_along(b, 1, c)
+        _next_to_along(c, 0, b)
+        return b
     _reach_along(a, r, 2, b)
     _reach_along(b, r, 1, c)
     _reach_along(c, r, 0, b)
