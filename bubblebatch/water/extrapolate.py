@@ -37,7 +37,7 @@ from scipy import ndimage
 
 from bubblebatch.jit import kernel
 
-from .grid import dilate_cells, tile_range, tile_shape
+from .grid import crossing_box, dilate_cells, tile_range, tile_shape
 
 # codes of a face during extrapolation: FIXED is a solid face, UNKNOWN not yet reached, and a face
 # reached in layer L has code KNOWN + L (the water faces are layer 0)
@@ -162,11 +162,13 @@ def _clear_unreached(q, code, nt, tiles, open_tile):
 
 
 @kernel(parallel=True)
-def _band_setup(cells, bmap, phi, solid, use_solid, open_top, up, nbr, diag):
+def _band_setup(cells, bmap, lo, phi, solid, use_solid, open_top, up, nbr, diag):
     """For each band cell and each of its 6 faces (-x, +x, -y, +y, -z, +z): the band index of the cell
     across it, _NB_DIRICHLET (air outside the band, or above an open top) or _NB_FIXED (a wall, a solid
-    or a water cell: the face keeps its value); ``diag`` counts the faces that are not fixed."""
+    or a water cell: the face keeps its value); ``diag`` counts the faces that are not fixed. ``bmap``
+    is the band index map of a box with low corner ``lo`` that holds the band (-1 elsewhere)."""
     nx, ny, nz = phi.shape
+    mx, my, mz = bmap.shape
     for c in prange(cells.shape[0]):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
         d = 0.0
@@ -183,7 +185,8 @@ def _band_setup(cells, bmap, phi, solid, use_solid, open_top, up, nbr, diag):
                 if open_top and axis == up and step == 1:
                     code = _NB_DIRICHLET
             elif not (use_solid and solid[a, b, q]) and not phi[a, b, q] < 0.0:
-                t = bmap[a, b, q]
+                ba, bb, bq = a - lo[0], b - lo[1], q - lo[2]
+                t = bmap[ba, bb, bq] if 0 <= ba < mx and 0 <= bb < my and 0 <= bq < mz else -1
                 code = t if t >= 0 else _NB_DIRICHLET
             nbr[c, e] = code
             if code != _NB_FIXED:
@@ -271,26 +274,25 @@ def _band_correct(cells, nbr, x, u, v, w):
 
 
 def _band_cells(phi, solid, band: int):
-    """(n, 3) indices (C order) of the air cells within ``band`` cells (Chebyshev) of a water cell, and
-    the (nx, ny, nz) map of their band index (-1 elsewhere)."""
-    water = phi < 0.0
-    bmap = np.full(phi.shape, -1, np.int64)
-    if not water.any():
-        return np.zeros((0, 3), np.int64), bmap
-    # the water's bounding box grown by the band (x and y share one reduction along z)
-    slab = water.any(axis=2)
-    spans = [np.flatnonzero(slab.any(axis=1)), np.flatnonzero(slab.any(axis=0)),
-             np.flatnonzero(water.any(axis=(0, 1)))]
-    lo = [max(int(spans[a][0]) - band, 0) for a in range(3)]
-    hi = [min(int(spans[a][-1]) + band + 1, phi.shape[a]) for a in range(3)]
-    box = tuple(slice(lo[a], hi[a]) for a in range(3))
-    near = dilate_cells(water[box], band)
-    sel = near & ~water[box]
+    """(n, 3) indices (C order) of the air cells within ``band`` cells (Chebyshev) of a water cell, the
+    map of their band index (-1 elsewhere) over the box that holds them, and that box's low corner.
+
+    The box is the bounding box of the sign changes of φ grown by the band: each such air cell has a
+    water cell within the band that borders air (the first on a lattice path to any water cell
+    within it), so the dilation of the water inside the box finds them all. A full tank has no box;
+    whole-grid passes cost 11 ms at 128³ with nothing to find."""
+    box = crossing_box(phi, band)
+    if box is None:
+        return np.zeros((0, 3), np.int64), np.full((1, 1, 1), -1, np.int64), np.zeros(3, np.int64)
+    water = phi[box] < 0.0
+    sel = dilate_cells(water, band) & ~water
     if solid is not None:
         sel &= ~solid[box]
-    cells = np.ascontiguousarray(np.argwhere(sel) + np.array(lo, np.int64), np.int64)
-    bmap[tuple(cells.T)] = np.arange(len(cells))
-    return cells, bmap
+    local = np.argwhere(sel)
+    bmap = np.full(sel.shape, -1, np.int64)
+    bmap[tuple(local.T)] = np.arange(len(local))
+    lo = np.array([sl.start for sl in box], np.int64)
+    return np.ascontiguousarray(local + lo, np.int64), bmap, lo
 
 
 def divergence_free_band(u, v, w, phi, band: int = DIV_FREE_BAND, *, solid=None, open_top: bool = True, up_axis: int = 1,
@@ -300,7 +302,7 @@ def divergence_free_band(u, v, w, phi, band: int = DIV_FREE_BAND, *, solid=None,
     band and above an open top). Returns the CG iterations. Serial sums of elementwise products, so
     the bits do not depend on the thread count."""
     phi = np.ascontiguousarray(phi, np.float64)
-    cells, bmap = _band_cells(phi, solid, int(band))
+    cells, bmap, lo = _band_cells(phi, solid, int(band))
     n = len(cells)
     if n == 0:
         return 0
@@ -308,15 +310,13 @@ def divergence_free_band(u, v, w, phi, band: int = DIV_FREE_BAND, *, solid=None,
     sol = np.ascontiguousarray(solid, np.bool_) if use_solid else np.zeros((1, 1, 1), np.bool_)
     nbr = np.empty((n, 6), np.int64)
     diag = np.empty(n)
-    _band_setup(cells, bmap, phi, sol, use_solid, bool(open_top), int(up_axis), nbr, diag)
+    _band_setup(cells, bmap, lo, phi, sol, use_solid, bool(open_top), int(up_axis), nbr, diag)
     # a face-connected piece of the band with no Dirichlet face (air enclosed by water, walls and
     # solids) has a singular problem whose right-hand side is not in its range (the pocket's volume
     # changes): it keeps the averaged extension
     dirichlet = (nbr == _NB_DIRICHLET).any(axis=1)
     if not dirichlet.all():
-        lo = cells.min(axis=0)
-        box = tuple(slice(a, b + 1) for a, b in zip(lo, cells.max(axis=0)))
-        lab, _ = ndimage.label(bmap[box] >= 0)  # within the band's bounding box: the same pieces
+        lab, _ = ndimage.label(bmap >= 0)  # within the band's box: the same pieces
         comp = lab[tuple((cells - lo).T)]
         open_comp = np.zeros(comp.max() + 1, bool)
         open_comp[comp[dirichlet]] = True

@@ -271,6 +271,49 @@ def dilate_cells(mask: np.ndarray, r: int) -> np.ndarray:
     return b
 
 
+@kernel(parallel=True)
+def _crossing_slabs(phi, lo, hi):
+    """Per x-slab i: the smallest and largest (i, j, k) of the cells on either side of a sign change of
+    φ (< 0 against >= 0) to a face neighbour in that slab or the next; lo[i, 0] = -1 if there is none."""
+    nx, ny, nz = phi.shape
+    for i in prange(nx):
+        a0, a1, b0, b1, c0, c1 = nx, -1, ny, -1, nz, -1
+        for j in range(ny):
+            for k in range(nz):
+                n = phi[i, j, k] < 0.0
+                for ax in range(3):
+                    if ax == 0:
+                        if i + 1 >= nx or (phi[i + 1, j, k] < 0.0) == n:
+                            continue
+                    elif ax == 1:
+                        if j + 1 >= ny or (phi[i, j + 1, k] < 0.0) == n:
+                            continue
+                    elif k + 1 >= nz or (phi[i, j, k + 1] < 0.0) == n:
+                        continue
+                    # a change between (i, j, k) and its +ax neighbour: both ends count
+                    a0 = min(a0, i)
+                    a1 = max(a1, i + (ax == 0))
+                    b0 = min(b0, j)
+                    b1 = max(b1, j + (ax == 1))
+                    c0 = min(c0, k)
+                    c1 = max(c1, k + (ax == 2))
+        lo[i, 0], lo[i, 1], lo[i, 2] = (a0, b0, c0) if a1 >= 0 else (-1, -1, -1)
+        hi[i, 0], hi[i, 1], hi[i, 2] = a1, b1, c1
+
+
+def crossing_box(phi: np.ndarray, margin: int):
+    """Slices of the bounding box of the sign changes of φ grown by ``margin`` cells (None if none)."""
+    nx = phi.shape[0]
+    lo = np.empty((nx, 3), np.int64)
+    hi = np.empty((nx, 3), np.int64)
+    _crossing_slabs(phi, lo, hi)
+    some = lo[:, 0] >= 0
+    if not some.any():
+        return None
+    first, last = lo[some].min(axis=0), hi[some].max(axis=0)
+    return tuple(slice(max(int(first[e]) - margin, 0), min(int(last[e]) + margin + 1, phi.shape[e])) for e in range(3))
+
+
 def water_tiles(phi: np.ndarray) -> np.ndarray:
     """Boolean (tx, ty, tz): the tiles holding at least one water cell (φ < 0)."""
     wet = np.empty(tile_shape(phi.shape), dtype=np.bool_)

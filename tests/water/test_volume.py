@@ -126,3 +126,31 @@ def test_a_coarse_dam_break_does_not_gain_water():
         most = max(most, ws.water_volume() / v0)
     assert most <= 1.02
     assert ws.water_volume() / v0 >= 0.75
+
+
+def test_the_divergence_free_band_is_the_air_within_its_reach_of_the_water():
+    """extrapolate._band_cells (searched only around the sign changes of φ) against a whole-grid cube
+    dilation of the water, with a solid, a pocket of air inside the water and a full tank."""
+    from scipy import ndimage
+
+    from bubblebatch.water.extrapolate import _band_cells
+
+    rng = np.random.default_rng(8)
+    shape = (23, 19, 17)
+    for band in (1, 2, 3):
+        for trial in range(4):
+            phi = rng.standard_normal(shape).cumsum(axis=1) - 2.0 * trial  # ragged surfaces, some drops
+            phi[8:11, 3:6, 5:8] = 1.0  # a pocket of air
+            solid = np.zeros(shape, bool)
+            solid[:4, :, :3] = True
+            water = phi < 0.0
+            want = ndimage.maximum_filter(water, size=2 * band + 1, mode="constant", cval=False) & ~water & ~solid
+            cells, bmap, lo = _band_cells(phi, solid, band)
+            np.testing.assert_array_equal(cells, np.argwhere(want))
+            hi = lo + np.array(bmap.shape)
+            inside = np.all((cells >= lo) & (cells < hi), axis=1)
+            assert inside.all()
+            np.testing.assert_array_equal(bmap[tuple((cells - lo).T)], np.arange(len(cells)))
+            assert (bmap >= 0).sum() == len(cells)
+    cells, _, _ = _band_cells(-np.ones(shape), None, 2)  # filled to the brim: no air beside the water
+    assert len(cells) == 0
