@@ -341,7 +341,7 @@ def _sweep(d, fixed, cap):
 
 @kernel(parallel=True)
 def _apply_sign(phi, d, cap, h, out):
-    """out = sign(φ) min(d, cap) h."""
+    """out = sign(φ) min(d, cap) h (``out`` may be a view of a larger array)."""
     nx, ny, nz = phi.shape
     for i in prange(nx):
         for j in range(ny):
@@ -350,7 +350,18 @@ def _apply_sign(phi, d, cap, h, out):
                 out[i, j, k] = -v if phi[i, j, k] < 0.0 else v
 
 
-def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, tol: float) -> np.ndarray:
+@kernel(parallel=True)
+def _signed_value(phi, value, out):
+    """out = -value where φ < 0, else value (the capped band's far field)."""
+    nx, ny, nz = phi.shape
+    for i in prange(nx):
+        for j in range(ny):
+            for k in range(nz):
+                out[i, j, k] = -value if phi[i, j, k] < 0.0 else value
+
+
+def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, tol: float, out: np.ndarray) -> None:
+    """Redistance ``phi`` (a C-contiguous block) into ``out`` (its shape; may be a view)."""
     d, d2 = np.empty_like(phi), np.empty_like(phi)
     cp, cp2 = np.empty(phi.shape + (3,)), np.empty(phi.shape + (3,))
     nrm, nrm2 = np.empty(phi.shape + (4,)), np.empty(phi.shape + (4,))  # unit normal and sphere curvature (1/cells)
@@ -383,9 +394,7 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
         for _ in range(max_rounds):
             if _sweep(d, fixed, cap) <= 1e-12:
                 break
-    out = np.empty_like(phi)
     _apply_sign(phi, d, cap, h, out)
-    return out
 
 
 def redistance(
@@ -405,12 +414,14 @@ def redistance(
         raise ValueError(f"phi must be 3D, got shape {phi.shape}")
     h = float(dx)
     cap = np.inf if width is None else float(width) / h
+    out = np.empty_like(phi)
     if cap == np.inf:
-        return _redistance_block(phi, h, cap, max_rounds, float(keep_tol))
-    out = np.where(phi < 0.0, -cap * h, cap * h)
+        _redistance_block(phi, h, cap, max_rounds, float(keep_tol), out)
+        return out
+    _signed_value(phi, cap * h, out)
     box = crossing_box(phi, int(np.ceil(cap)) + 2)
     if box is not None:
-        out[box] = _redistance_block(np.ascontiguousarray(phi[box]), h, cap, max_rounds, float(keep_tol))
+        _redistance_block(np.ascontiguousarray(phi[box]), h, cap, max_rounds, float(keep_tol), out[box])
     return out
 
 

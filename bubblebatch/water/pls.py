@@ -126,8 +126,9 @@ def _lower_corner(g, n):
 @kernel
 def _correct_from_escaped(phi, x, radius, sign, escaped, cx, cy, cz, dx, phi_plus, phi_minus, out):
     """Fold the spheres of the escaped particles into φ+ and φ- on their 8 surrounding cell centres,
-    then merge the two there into ``out`` (a copy of φ). φ+ and φ- are scratch: only those cells are
-    written (first with φ) and read, so the two cost nothing elsewhere.
+    then merge the two there into ``out`` (a copy of φ, or φ itself: all of φ's reads come before the
+    first write to out). φ+ and φ- are scratch: only those cells are written (first with φ) and read,
+    so the two cost nothing elsewhere.
 
     Serial: max and min are order-independent, so the result is the same in any order; escaped
     particles are few. (cx, cy, cz) is the world position of cell centre (0, 0, 0).
@@ -362,20 +363,21 @@ class ParticleLevelSet:
         self._phi_p = phi_p  # φ at the particles, for adjust_radii when no correction follows
         return np.flatnonzero(flags)
 
+    def _fold_in(self, phi: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Correct ``phi`` in place by the spheres of the escaped particles ``idx``; returns it."""
+        self.last_escaped = len(idx)
+        if len(idx):
+            c = self._centre0
+            _correct_from_escaped(
+                phi, self.positions, self.radii, self.signs, idx.astype(np.int64), c[0], c[1], c[2], self.dx,
+                np.empty(phi.shape), np.empty(phi.shape), phi,
+            )  # fmt: skip
+        return phi
+
     def correct_once(self, phi: np.ndarray) -> np.ndarray:
         """One error correction of φ by the escaped particles' spheres; returns a new φ."""
         phi = self._check_phi(phi)
-        idx = self.escaped(phi)
-        self.last_escaped = len(idx)
-        if len(idx) == 0:
-            return phi.copy()
-        out = phi.copy()
-        c = self._centre0
-        _correct_from_escaped(
-            phi, self.positions, self.radii, self.signs, idx.astype(np.int64), c[0], c[1], c[2], self.dx,
-            np.empty(phi.shape), np.empty(phi.shape), out,
-        )  # fmt: skip
-        return out
+        return self._fold_in(phi.copy(), self.escaped(phi))
 
     def adjust_radii(self, phi: np.ndarray, phi_p: np.ndarray | None = None) -> None:
         """r_p = clamp(s_p φ(x_p), r_min, r_max) for the particles that have not escaped (Enright 2002).
@@ -388,18 +390,22 @@ class ParticleLevelSet:
                    self.params.r_max * h, radii)
         self.radii = radii
 
-    def correct(self, phi: np.ndarray, reinitialize: bool = True) -> np.ndarray:
+    def correct(self, phi: np.ndarray, reinitialize: bool = True, overwrite: bool = False) -> np.ndarray:
         """Correct φ after its advection: correct, redistance, correct again, adjust the radii.
 
         With ``reinitialize=False`` only the first correction is done (the caller redistances).
-        Returns the new φ; the solver should not redistance it again.
+        Returns the new φ; the solver should not redistance it again. ``overwrite=True`` lets the
+        corrections write into ``phi`` (a float64 C-contiguous φ that the caller no longer needs, such
+        as the one advection just returned), which saves copying the grid; the bits are the same.
         """
-        phi = self.correct_once(phi)
+        phi = self._check_phi(phi)
+        idx = self.escaped(phi)
+        phi = self._fold_in(phi if overwrite else phi.copy(), idx)
         if not reinitialize:
             return phi
         width = self.params.redistance_width * self.dx or None
         phi = redistance(phi, self.dx, width=width)
-        phi = self.correct_once(phi)
+        phi = self._fold_in(phi, self.escaped(phi))  # redistance's result is a new array
         # no particle escaped the second time: φ is unchanged, and so is φ at the particles
         self.adjust_radii(phi, self._phi_p if self.last_escaped == 0 else None)
         return phi

@@ -338,7 +338,7 @@ class WaterSolver:
         escaped = 0
         if self.pls is not None:
             self.pls.advect(u, v, w, dt, outflow_axis=s.up_axis if s.open_top else None)
-            phi = self.pls.correct(phi, reinitialize=redist)
+            phi = self.pls.correct(phi, reinitialize=redist, overwrite=True)  # φ: advection's new array
             escaped = self.pls.last_escaped
             self.pls.reseed(phi)
         elif redist:

@@ -132,6 +132,30 @@ def test_checkpoint_round_trip_is_bit_identical_and_resumes_identically():
         ParticleLevelSet.from_arrays({k: a for k, a in state.items() if k != "radii"})
 
 
+def test_correcting_in_place_gives_the_same_bits_and_leaves_phi_alone_without_it():
+    n = 20
+    dx = 1.0 / n
+    phi = sphere_sdf((n, n, n), O, dx, O + 0.5, 0.22)
+    u, v, w = swirl(n)
+    params = PLSParams(per_cell=4, reseed_every=0, redistance_width=5)
+    a, b = (ParticleLevelSet.seeded(phi, O, dx, 11, params) for _ in range(2))
+    escaped = 0
+    for _ in range(6):
+        phi = advect_scalar(phi, u, v, w, O, dx, 0.04, "sl")
+        a.advect(u, v, w, 0.04)
+        b.advect(u, v, w, 0.04)
+        before = phi.copy()
+        escaped += len(a.escaped(phi))
+        kept = a.correct(phi)
+        np.testing.assert_array_equal(phi, before)  # the default leaves its input as it was
+        owned = phi.copy()
+        got = b.correct(owned, overwrite=True)
+        np.testing.assert_array_equal(got, kept)
+        np.testing.assert_array_equal(a.radii, b.radii)
+        phi = kept
+    assert escaped > 0  # the corrections had work to do
+
+
 def test_pls_bits_do_not_depend_on_the_thread_count():
     n = 16
     dx = 1.0 / n
