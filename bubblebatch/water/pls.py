@@ -111,7 +111,8 @@ def _phi_and_escaped(phi, cx, cy, cz, inv_dx, x, sign, radius, phi_p, escaped):
     for p in prange(x.shape[0]):
         f = trilerp(phi, (x[p, 0] - cx) * inv_dx, (x[p, 1] - cy) * inv_dx, (x[p, 2] - cz) * inv_dx)
         phi_p[p] = f
-        escaped[p] = sign[p] * f < 0.0 and abs(f) > radius[p]
+        # & rather than a short-circuit `and`, whose branch stops the loop vectorising (1.6 against 3.3 ms)
+        escaped[p] = (sign[p] * f < 0.0) & (abs(f) > radius[p])
 
 
 @kernel(parallel="auto")
