@@ -39,7 +39,7 @@ from scipy import ndimage
 from bubblebatch.jit import kernel
 
 from . import scratch as work
-from .grid import TILE, tile_shape
+from .grid import TILE, tile_shape, zero_rows
 from .sampling import (
     CELL, U_FACE, V_FACE, W_FACE, trilerp, trilerp_minmax, velocity_at_index, velocity_at_sample,
 )  # fmt: skip
@@ -388,13 +388,18 @@ class _Advector:
             _sl_rows(q, u, v, w, kind, self.dt_dx, final, out)
             return out
         # BFECC (Kim et al. 2005, eqs. 1-3) with the extrema limiter.
+        # q^ is read only within `wide` (the traces and stencils from `mid`), q~ only within `mid`. Outside
+        # they are zero: scratch views kept zero between calls, each pass putting back the zeros it
+        # overwrote, which costs the rows rather than the grid (a whole-grid copy of q each, before)
         final, mid, wide = self._rows(q.shape, kind, 3)
-        q_hat = work.copy(sc, "bfecc_q_hat", q)
+        q_hat = work.zeros(sc, "bfecc_q_hat", q.shape)
         g = [work.empty(sc, "bfecc_trace_" + a, q.shape) for a in "xyz"]
         _forward_rows(q, u, v, w, kind, self.dt_dx, wide, q_hat, *g)  # q^ = A(q^n)
-        q_tilde = work.copy(sc, "bfecc_q_tilde", q)
+        q_tilde = work.zeros(sc, "bfecc_q_tilde", q.shape)
         _compensate_rows(q, q_hat, u, v, w, kind, self.dt_dx, mid, q_tilde)  # q~ = q^n + (q^n - q_)/2
         _limited_rows(q, q_tilde, *g, final, out)  # q^{n+1} = A(q~)
+        zero_rows(wide, q_hat)
+        zero_rows(mid, q_tilde)
         return out
 
 

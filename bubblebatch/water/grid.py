@@ -338,6 +338,15 @@ def tile_list(mask: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.argwhere(mask), dtype=np.int64)
 
 
+@kernel(parallel="auto")
+def zero_rows(rows, q):
+    """q = 0 on the rows (i, j, k0, k1): samples (i, j, k0) ... (i, j, k1 - 1)."""
+    for t in prange(rows.shape[0]):
+        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        for k in range(k0, k1):
+            q[i, j, k] = 0.0
+
+
 @kernel(parallel=True)
 def _add_to_tiles(q, value, nt, tiles):
     # q += value on the samples of the listed tiles (a face array is tiled by its low-side cell)

@@ -51,6 +51,8 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
+from .grid import zero_rows
+
 AIR, WATER, SOLID = 0, 1, 2
 METHODS = ("mgpcg", "jacobi", "cg")
 
@@ -452,14 +454,6 @@ def _copy_rows(rows, src, dst):
 
 
 @kernel(parallel="auto")
-def _zero_rows(rows, x):
-    for t in prange(rows.shape[0]):
-        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0, k1):
-            x[i, j, k] = 0.0
-
-
-@kernel(parallel="auto")
 def _dot_rows(rows, a, b, part):
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
@@ -833,7 +827,7 @@ class VCycle:
             nxt = levels[lvl + 1]
             _restrict(nxt.rows, nxt.diag, lev.r, bs[lvl + 1], parallel=lev.par)
         bot = levels[-1]
-        _zero_rows(bot.rows, xs[-1], parallel=False)
+        zero_rows(bot.rows, xs[-1], parallel=False)
         _gs_serial(bot.rows, bot.diag, xs[-1], bs[-1], self.bottom, False)
         _gs_serial(bot.rows, bot.diag, xs[-1], bs[-1], self.bottom, True)
         for lvl in range(n - 2, -1, -1):

@@ -50,6 +50,18 @@ class Scratch:
             self._flat[name] = buf
         return buf[:size].reshape(shape)
 
+    def zeros(self, name: str, shape) -> np.ndarray:
+        """A view named ``name`` that is all zeros, for callers that put back the zeros they overwrote
+        before the name's next request (so that no request pays for clearing the view). A name is used
+        either this way or with ``empty``, never both."""
+        shape = tuple(int(n) for n in shape)
+        size = math.prod(shape)
+        buf = self._flat.get(name)
+        if buf is None or buf.size < size:
+            buf = np.zeros(size)
+            self._flat[name] = buf
+        return buf[:size].reshape(shape)
+
     def copy(self, name: str, a: np.ndarray) -> np.ndarray:
         """A view named ``name`` holding a copy of ``a``."""
         out = self.empty(name, a.shape)
@@ -69,6 +81,11 @@ class Scratch:
 def empty(scratch: Scratch | None, name: str, shape) -> np.ndarray:
     """``scratch.empty(name, shape)``, or a fresh array without a scratch."""
     return np.empty(shape) if scratch is None else scratch.empty(name, shape)
+
+
+def zeros(scratch: Scratch | None, name: str, shape) -> np.ndarray:
+    """``scratch.zeros(name, shape)`` (whose zeros the caller puts back), or a fresh zero array."""
+    return np.zeros(shape) if scratch is None else scratch.zeros(name, shape)
 
 
 def copy(scratch: Scratch | None, name: str | None, a: np.ndarray) -> np.ndarray:

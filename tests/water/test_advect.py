@@ -262,6 +262,8 @@ def test_a_kept_scratch_changes_no_bit_and_hands_out_no_result():
     assert sc.nbytes > 0
     for got, want in kept:
         np.testing.assert_array_equal(got, want)
+    for name in ("bfecc_q_hat", "bfecc_q_tilde"):  # BFECC's intermediates: their zeros put back
+        assert not sc._flat[name].any()
 
 
 @pytest.mark.parametrize("scheme", ["sl", "bfecc"])
