@@ -41,26 +41,25 @@ class Scratch:
     def __init__(self):
         self._flat: dict[str, np.ndarray] = {}
 
-    def empty(self, name: str, shape) -> np.ndarray:
+    def _view(self, name: str, shape, new) -> np.ndarray:
+        # the first cells of the buffer ``name``, made by ``new(size)`` when missing or too small
         shape = tuple(int(n) for n in shape)
         size = math.prod(shape)
         buf = self._flat.get(name)
         if buf is None or buf.size < size:
-            buf = np.empty(size)
+            buf = new(size)
             self._flat[name] = buf
         return buf[:size].reshape(shape)
+
+    def empty(self, name: str, shape) -> np.ndarray:
+        """A view named ``name`` with undefined contents."""
+        return self._view(name, shape, np.empty)
 
     def zeros(self, name: str, shape) -> np.ndarray:
         """A view named ``name`` that is all zeros, for callers that put back the zeros they overwrote
         before the name's next request (so that no request pays for clearing the view). A name is used
         either this way or with ``empty``, never both."""
-        shape = tuple(int(n) for n in shape)
-        size = math.prod(shape)
-        buf = self._flat.get(name)
-        if buf is None or buf.size < size:
-            buf = np.zeros(size)
-            self._flat[name] = buf
-        return buf[:size].reshape(shape)
+        return self._view(name, shape, np.zeros)
 
     def copy(self, name: str, a: np.ndarray) -> np.ndarray:
         """A view named ``name`` holding a copy of ``a``."""
