@@ -128,21 +128,22 @@ def _sphere_curvature(phi, i, j, k):
     return min(max(kappa, -KMAX), KMAX)
 
 
-@kernel(inline=True)
-def _beside_other_sign(phi, i, j, k, p):
-    """Whether any of the 26 neighbours of cell (i, j, k), of value p != 0, has the other sign or 0."""
-    nx, ny, nz = phi.shape
-    for a in range(max(i - 1, 0), min(i + 2, nx)):
-        for b in range(max(j - 1, 0), min(j + 2, ny)):
-            for c in range(max(k - 1, 0), min(k + 2, nz)):
-                if p * phi[a, b, c] <= 0.0:
-                    return True
-    return False
+def _beside_other_sign(phi: np.ndarray) -> np.ndarray:
+    """Boolean: the cells of value p != 0 with any of their 26 neighbours of the other sign or 0, by two
+    one-cell dilations of the sign masks: branch-free passes (the interface points took 1.1 against 4.2 ms
+    with a 26-neighbour test per cell, on a 25 %-full 128³ tank's box, most of whose cells read all 26)."""
+    return (dilate_cells(phi <= 0.0, 1) & (phi > 0.0)) | (dilate_cells(phi >= 0.0, 1) & (phi < 0.0))
+
+
+def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
+    """The interface cells' sub-cell distances and closest points into both buffers: see
+    ``_surface_points``."""
+    _surface_points(phi, _beside_other_sign(phi), h, tol, d, cp, nrm, d2, cp2, nrm2)
 
 
 @kernel(parallel=True)
-def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
-    """Cells with any of their 26 neighbours of the other sign (or φ = 0) get d = |φ| / |∇φ| (in
+def _surface_points(phi, beside, h, tol, d, cp, nrm, d2, cp2, nrm2):
+    """Cells with any of their 26 neighbours of the other sign or 0 (``beside``) get d = |φ| / |∇φ| (in
     cells; the sub-cell fix of Russo & Smereka 2000), or d = |φ| unchanged where |∇φ| is within ``tol``
     of 1 or within the curvature's allowance (KEEP_CURV; none if ``tol`` is 0): already a distance,
     which redistancing again must not move. Such a cell also gets the closest point cp = x - d n
@@ -165,7 +166,7 @@ def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
                     for e in range(4):
                         nrm[i, j, k, e] = nrm2[i, j, k, e] = 0.0
                     continue
-                if not _beside_other_sign(phi, i, j, k, p):
+                if not beside[i, j, k]:
                     continue
                 hm = i > 0
                 hp = i < nx - 1

@@ -200,3 +200,40 @@ def test_cube_dilation_matches_scipy_maximum_filter():
             for r in (1, 2, 6):
                 want = ndimage.maximum_filter(m, size=2 * r + 1, mode="constant", cval=False)
                 np.testing.assert_array_equal(G.dilate_cells(m, r), want)
+
+
+def reference_crossing_box(phi, margin):
+    """The bounding box of the cells on either side of a face whose two cells differ in φ < 0, grown by
+    ``margin`` and clipped to the grid; None without such a face."""
+    neg = phi < 0.0
+    ends = np.zeros(phi.shape, bool)
+    for ax in range(3):
+        change = np.diff(neg, axis=ax) != 0
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[ax], hi[ax] = slice(0, -1), slice(1, None)
+        ends[tuple(lo)] |= change
+        ends[tuple(hi)] |= change
+    if not ends.any():
+        return None
+    idx = np.argwhere(ends)
+    first, last = idx.min(axis=0), idx.max(axis=0)
+    return tuple(slice(max(int(first[e]) - margin, 0), min(int(last[e]) + margin + 1, phi.shape[e])) for e in range(3))
+
+
+def test_crossing_box_is_the_box_of_the_sign_changes():
+    """grid.crossing_box (where redistancing and the extension's band work) against NumPy, on random
+    fields with one-cell water, zeros (which count as air), thin axes and no change at all."""
+    rng = np.random.default_rng(4)
+    for t in range(200):
+        shape = tuple(int(n) for n in rng.integers(1, 11, 3))
+        phi = rng.standard_normal(shape) + rng.uniform(-3.0, 3.0)
+        if t % 5 == 0:
+            phi[...] = 1.0
+            phi[tuple(int(rng.integers(0, n)) for n in shape)] = -1.0
+        if t % 7 == 0:
+            phi = np.where(phi > 0.0, 0.0, phi)
+        margin = int(rng.integers(0, 3))
+        assert G.crossing_box(phi, margin) == reference_crossing_box(phi, margin), (shape, t)
+    assert G.crossing_box(np.ones((4, 5, 6)), 2) is None
+    assert G.crossing_box(-np.ones((4, 5, 6)), 2) is None
