@@ -272,6 +272,41 @@ def dilate_cells(mask: np.ndarray, r: int) -> np.ndarray:
 
 
 @kernel(parallel=True)
+def _row_extents(mask, first, last):
+    """Per row (i, j): the first and last k of a True cell of ``mask`` (-1, -1 if none)."""
+    n0, n1, n2 = mask.shape
+    for i in prange(n0):
+        for j in range(n1):
+            f, l = -1, -1
+            for k in range(n2):
+                if mask[i, j, k]:
+                    l = k
+                    if f < 0:
+                        f = k
+            first[i, j] = f
+            last[i, j] = l
+
+
+def extent_rows(first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """(n, 4) int64 rows (i, j, k0, k1) from per-(i, j) extents [first, last] (first < 0: no row), C order."""
+    ij = np.argwhere(first >= 0)
+    rows = np.empty((len(ij), 4), np.int64)
+    rows[:, :2] = ij
+    rows[:, 2] = first[ij[:, 0], ij[:, 1]]
+    rows[:, 3] = last[ij[:, 0], ij[:, 1]] + 1
+    return rows
+
+
+def mask_rows(mask: np.ndarray) -> np.ndarray:
+    """(n, 4) rows (i, j, k0, k1) spanning the True cells of the 3D boolean ``mask``, one per row (i, j)
+    that has any; the span may hold False cells between them."""
+    first = np.empty(mask.shape[:2], np.int64)
+    last = np.empty(mask.shape[:2], np.int64)
+    _row_extents(mask, first, last)
+    return extent_rows(first, last)
+
+
+@kernel(parallel=True)
 def _crossing_slabs(phi, lo, hi):
     """Per x-slab i: the smallest and largest (i, j, k) of the cells on either side of a sign change of
     φ (< 0 against >= 0) to a face neighbour in that slab or the next; lo[i, 0] = -1 if there is none.

@@ -47,7 +47,7 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
-from .grid import crossing_box, dilate_cells
+from .grid import crossing_box, dilate_cells, mask_rows
 from .sampling import trilerp
 
 try:  # Debian's python3-openvdb; optional
@@ -147,7 +147,8 @@ def _surface_points(phi, beside, h, tol, d, cp, nrm, d2, cp2, nrm2):
     cells; the sub-cell fix of Russo & Smereka 2000), or d = |φ| unchanged where |∇φ| is within ``tol``
     of 1 or within the curvature's allowance (KEEP_CURV; none if ``tol`` is 0): already a distance,
     which redistancing again must not move. Such a cell also gets the closest point cp = x - d n
-    (index space) and the unit normal n = ∇φ / |∇φ|; all other cells get d = +inf (and cp, nrm are
+    (index space; cp[e] its coordinate e) and the unit normal n = ∇φ / |∇φ| (nrm[:3]; nrm[3] the
+    curvature of its patch); all other cells get d = +inf (and cp, nrm are
     left as they were: nothing reads them where d is inf). Written to both (d, cp, nrm) and (d2, cp2,
     nrm2), the two buffers of the closest-point passes."""
     nx, ny, nz = phi.shape
@@ -160,11 +161,11 @@ def _surface_points(phi, beside, h, tol, d, cp, nrm, d2, cp2, nrm2):
                 if p == 0.0:
                     d[i, j, k] = 0.0
                     d2[i, j, k] = 0.0
-                    cp[i, j, k, 0] = cp2[i, j, k, 0] = i
-                    cp[i, j, k, 1] = cp2[i, j, k, 1] = j
-                    cp[i, j, k, 2] = cp2[i, j, k, 2] = k
+                    cp[0, i, j, k] = cp2[0, i, j, k] = i
+                    cp[1, i, j, k] = cp2[1, i, j, k] = j
+                    cp[2, i, j, k] = cp2[2, i, j, k] = k
                     for e in range(4):
-                        nrm[i, j, k, e] = nrm2[i, j, k, e] = 0.0
+                        nrm[e, i, j, k] = nrm2[e, i, j, k] = 0.0
                     continue
                 if not beside[i, j, k]:
                     continue
@@ -204,13 +205,13 @@ def _surface_points(phi, beside, h, tol, d, cp, nrm, d2, cp2, nrm2):
                 if 0 < i < nx - 1 and 0 < j < ny - 1 and 0 < k < nz - 1:
                     kap = _sphere_curvature(phi, i, j, k)
                 d[i, j, k] = d2[i, j, k] = dist
-                cp[i, j, k, 0] = cp2[i, j, k, 0] = i - sd * cx / cn
-                cp[i, j, k, 1] = cp2[i, j, k, 1] = j - sd * cy / cn
-                cp[i, j, k, 2] = cp2[i, j, k, 2] = k - sd * cz / cn
-                nrm[i, j, k, 0] = nrm2[i, j, k, 0] = cx / cn
-                nrm[i, j, k, 1] = nrm2[i, j, k, 1] = cy / cn
-                nrm[i, j, k, 2] = nrm2[i, j, k, 2] = cz / cn
-                nrm[i, j, k, 3] = nrm2[i, j, k, 3] = kap
+                cp[0, i, j, k] = cp2[0, i, j, k] = i - sd * cx / cn
+                cp[1, i, j, k] = cp2[1, i, j, k] = j - sd * cy / cn
+                cp[2, i, j, k] = cp2[2, i, j, k] = k - sd * cz / cn
+                nrm[0, i, j, k] = nrm2[0, i, j, k] = cx / cn
+                nrm[1, i, j, k] = nrm2[1, i, j, k] = cy / cn
+                nrm[2, i, j, k] = nrm2[2, i, j, k] = cz / cn
+                nrm[3, i, j, k] = nrm2[3, i, j, k] = kap
 
 
 @kernel(inline=True)
@@ -228,66 +229,83 @@ def _patch_distance(i, j, k, qx, qy, qz, nx_, ny_, nz_, kap):
     r2 = ex * ex + ey * ey + ez * ez
     t2 = max(r2 - nu * nu, 0.0)
     a = 1.0 + kap * nu  # > 0: on q's side of the sphere's centre
-    if a <= 0.0:
-        return math.sqrt(r2)
     rad = math.sqrt(kap * kap * t2 + a * a)
     # signed distance to the sphere |y - (q - n/kap)| = 1/kap, in a form that is smooth at kap = 0
     s = (kap * r2 + 2.0 * nu) / (rad + 1.0)
     tau = math.sqrt(t2) / rad  # tangential offset from q of the nearest point on the sphere
-    if tau <= DISC:
-        return abs(s)
-    return math.sqrt(s * s + (tau - DISC) ** 2)
+    on_cap = abs(s) if tau <= DISC else math.sqrt(s * s + (tau - DISC) ** 2)
+    # selects, not returns: every branch is computed, so the callers' loops over k vectorise
+    return math.sqrt(r2) if a <= 0.0 else on_cap
 
 
 @kernel(parallel=True)
-def _carry_points(cells, frozen, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
-    """One Jacobi pass over ``cells`` (flat indices): each takes the nearest surface patch offered by
-    its 26 neighbours (closest-point propagation, Tsai 2002). Reads (d0, cp0, n0), writes (d1, cp1,
-    n1) at its own cell only, so the bits do not depend on the thread count.
+def _carry_rows(rows, free, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
+    """One Jacobi pass over the ``free`` cells of ``rows`` (i, j, k0, k1): each takes the nearest surface
+    patch offered by its 26 neighbours (closest-point propagation, Tsai 2002). Reads (d0, cp0, n0),
+    writes (d1, cp1, n1) at its own cell only, so the bits do not depend on the thread count.
 
     ``moved0`` marks the cells whose patch changed in the previous pass (the interface cells, before
     the first). A cell already holds the nearest of the patches its neighbours held before the
     previous pass, so only the neighbours that moved can offer a nearer one: the others are not
-    measured (the result is the same, ties included, since only a strictly nearer patch replaces the
+    taken (the result is the same, ties included, since only a strictly nearer patch replaces the
     cell's own). A cell with no moved neighbour keeps its value, which both buffers already hold (it
-    did not move either), so nothing is written and the caller need not list it. ``moved1`` gets
-    this pass's marks at the listed cells; the caller clears it elsewhere.
+    did not move either), so nothing is written. ``moved1`` gets this pass's marks at the cells
+    written; the caller clears it elsewhere.
+
+    A row is measured one neighbour offset at a time, along k, in the order a cell would visit its
+    neighbours (so the same patch wins, and the bits are those of a cell-by-cell pass), and
+    branch-free, so the loops over k vectorise; a neighbour row with no moved cell is skipped whole.
     """
     nx, ny, nz = d0.shape
-    for q in prange(cells.shape[0]):
-        flat = cells[q]
-        i = flat // (ny * nz)
-        j = (flat // nz) % ny
-        k = flat % nz
-        moved1[i, j, k] = False
-        if frozen[i, j, k]:
-            continue
-        stale = True
-        best = d0[i, j, k]
-        sa, sb, sc = i, j, k
+    for t in prange(rows.shape[0]):
+        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        m = k1 - k0
+        best = np.empty(m)
+        src = np.empty(m, np.int64)  # the winning neighbour, (da + 1) 9 + (db + 1) 3 + (dc + 1); 13: its own
+        offered = np.zeros(m, np.bool_)  # a neighbour moved
+        r_k = np.empty(m)  # the patch distances offered by one neighbour offset
+        for q in range(m):
+            best[q] = d0[i, j, k0 + q]
+            src[q] = 13
         for a in range(max(i - 1, 0), min(i + 2, nx)):
             for b in range(max(j - 1, 0), min(j + 2, ny)):
-                for c in range(max(k - 1, 0), min(k + 2, nz)):
-                    if not moved0[a, b, c]:
-                        continue
-                    stale = False
-                    if d0[a, b, c] == np.inf:
-                        continue
-                    r = _patch_distance(
-                        i, j, k, cp0[a, b, c, 0], cp0[a, b, c, 1], cp0[a, b, c, 2],
-                        n0[a, b, c, 0], n0[a, b, c, 1], n0[a, b, c, 2], n0[a, b, c, 3],
-                    )  # fmt: skip
-                    if r < best:
-                        best = r
-                        sa, sb, sc = a, b, c
-        if stale:
-            continue
-        d1[i, j, k] = best
-        for e in range(3):
-            cp1[i, j, k, e] = cp0[sa, sb, sc, e]
-        for e in range(4):
-            n1[i, j, k, e] = n0[sa, sb, sc, e]
-        moved1[i, j, k] = sa != i or sb != j or sc != k
+                moved = False
+                for c in range(max(k0 - 1, 0), min(k1 + 1, nz)):
+                    moved |= moved0[a, b, c]
+                if not moved:
+                    continue
+                for dc in range(-1, 2):
+                    code = (a - i + 1) * 9 + (b - j + 1) * 3 + dc + 1
+                    lo, hi = max(k0, -dc), min(k1, nz - dc)
+                    # the patch distances first, alone in their loop, which vectorises (with the
+                    # updates below in it, it does not)
+                    for k in range(lo, hi):
+                        c = k + dc
+                        r_k[k - lo] = _patch_distance(
+                            i, j, k, cp0[0, a, b, c], cp0[1, a, b, c], cp0[2, a, b, c],
+                            n0[0, a, b, c], n0[1, a, b, c], n0[2, a, b, c], n0[3, a, b, c],
+                        )  # fmt: skip
+                    for k in range(lo, hi):
+                        c = k + dc
+                        q = k - k0
+                        mv = moved0[a, b, c]
+                        offered[q] |= mv
+                        r = r_k[k - lo]
+                        take = mv & (d0[a, b, c] != np.inf) & (r < best[q])
+                        best[q] = r if take else best[q]
+                        src[q] = code if take else src[q]
+        for q in range(m):
+            k = k0 + q
+            if not (free[i, j, k] and offered[q]):
+                continue
+            s = src[q]
+            a, b, c = i + s // 9 - 1, j + (s // 3) % 3 - 1, k + s % 3 - 1
+            d1[i, j, k] = best[q]
+            for e in range(3):
+                cp1[e, i, j, k] = cp0[e, a, b, c]
+            for e in range(4):
+                n1[e, i, j, k] = n0[e, a, b, c]
+            moved1[i, j, k] = s != 13
 
 
 @kernel(inline=True)
@@ -364,8 +382,10 @@ def _signed_value(phi, value, out):
 def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, tol: float, out: np.ndarray) -> None:
     """Redistance ``phi`` (a C-contiguous block) into ``out`` (its shape; may be a view)."""
     d, d2 = np.empty_like(phi), np.empty_like(phi)
-    cp, cp2 = np.empty(phi.shape + (3,)), np.empty(phi.shape + (3,))
-    nrm, nrm2 = np.empty(phi.shape + (4,)), np.empty(phi.shape + (4,))  # unit normal and sphere curvature (1/cells)
+    # one array per coordinate ((3,) + shape, not shape + (3,)), so that the passes' loops over k read
+    # each coordinate of consecutive cells from consecutive addresses and vectorise
+    cp, cp2 = np.empty((3,) + phi.shape), np.empty((3,) + phi.shape)
+    nrm, nrm2 = np.empty((4,) + phi.shape), np.empty((4,) + phi.shape)  # unit normal and sphere curvature (1/cells)
     _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2)
     frozen = d < np.inf
     # closest points over the band (or out to NEAR_CELLS without one), by Jacobi passes over the
@@ -381,9 +401,9 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     for _ in range(reach if cap < np.inf else reach + 2):
         # a pass visits only the cells beside one that moved in the last (no other can change; on a
         # 64³ slosh 10-34 k of the band's 68 k cells), and clears the marks it does not write
-        cells = np.flatnonzero(dilate_cells(state[3], 1) & free).astype(np.int64)
+        rows = mask_rows(dilate_cells(state[3], 1) & free)
         buf[3][...] = False
-        _carry_points(cells, frozen, *state, *buf)
+        _carry_rows(rows, free, *state, *buf)
         state, buf = buf, state
     d = state[0]
     if cap > reach + 0.5:

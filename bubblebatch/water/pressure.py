@@ -51,7 +51,7 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
-from .grid import zero_rows
+from .grid import extent_rows, zero_rows
 
 AIR, WATER, SOLID = 0, 1, 2
 METHODS = ("mgpcg", "jacobi", "cg")
@@ -202,16 +202,6 @@ def _diagonal(phi, label, dx, theta_min, ghost_fluid, diag, first, last, count):
             first[ip, jp] = f
             last[ip, jp] = l
             count[ip, jp] = n_wet
-
-
-def _rows(first: np.ndarray, last: np.ndarray) -> np.ndarray:
-    """(n, 4) int64 rows (i, j, k0, k1) in padded indices from per-(i, j) extents, C order."""
-    ij = np.argwhere(first >= 0)
-    rows = np.empty((len(ij), 4), np.int64)
-    rows[:, :2] = ij
-    rows[:, 2] = first[ij[:, 0], ij[:, 1]]
-    rows[:, 3] = last[ij[:, 0], ij[:, 1]] + 1
-    return rows
 
 
 @kernel(parallel="auto")
@@ -734,7 +724,7 @@ def _level(label, phi, dx, theta_min, ghost_fluid, band_width, band_air_only) ->
     first[:] = -1
     last, count = first.copy(), np.zeros(label.shape[:2], np.int64)
     _diagonal(phi, label, dx, theta_min, ghost_fluid, diag, first, last, count, parallel=grid_par)
-    rows = _rows(first, last)
+    rows = extent_rows(first, last)  # padded indices
     par = _cells(rows) >= PARALLEL_CELLS
     band = _band(label, diag, rows, band_width, band_air_only, par)
     shape = tuple(n - 3 for n in label.shape)

@@ -237,3 +237,14 @@ def test_crossing_box_is_the_box_of_the_sign_changes():
         assert G.crossing_box(phi, margin) == reference_crossing_box(phi, margin), (shape, t)
     assert G.crossing_box(np.ones((4, 5, 6)), 2) is None
     assert G.crossing_box(-np.ones((4, 5, 6)), 2) is None
+
+
+def test_mask_rows_span_each_rows_true_cells():
+    rng = np.random.default_rng(5)
+    for shape, p in [((6, 7, 9), 0.1), ((3, 1, 20), 0.02), ((4, 4, 4), 0.0), ((5, 3, 2), 1.0)]:
+        m = rng.random(shape) < p
+        rows = G.mask_rows(m)
+        want = [(i, j, np.flatnonzero(m[i, j])[0], np.flatnonzero(m[i, j])[-1] + 1)
+                for i in range(shape[0]) for j in range(shape[1]) if m[i, j].any()]
+        assert rows.dtype == np.int64 and rows.shape == (len(want), 4)
+        assert [tuple(r) for r in rows] == want

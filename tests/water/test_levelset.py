@@ -65,23 +65,23 @@ def test_interface_kernel_matches_numpy_reference():
     h = 0.1
     phi = sphere_sdf((12, 11, 10), O, h, (0.6, 0.5, 0.5), 0.3) * (1.0 + 0.2 * rng.random((12, 11, 10)))
     d, d2 = np.empty_like(phi), np.empty_like(phi)
-    cp, cp2 = np.empty(phi.shape + (3,)), np.empty(phi.shape + (3,))
-    nrm, nrm2 = np.empty(phi.shape + (4,)), np.empty(phi.shape + (4,))
+    cp, cp2 = np.empty((3,) + phi.shape), np.empty((3,) + phi.shape)  # one array per coordinate
+    nrm, nrm2 = np.empty((4,) + phi.shape), np.empty((4,) + phi.shape)
     _interface_points(phi, h, 0.0, d, cp, nrm, d2, cp2, nrm2)  # keep_tol 0: every surface cell is rescaled
     frozen = sign_change_cells(phi)
     np.testing.assert_array_equal(d < np.inf, frozen)
     # both buffers of the closest-point passes get the same surface
     np.testing.assert_array_equal(d2, d)
-    np.testing.assert_array_equal(cp2[frozen], cp[frozen])
-    np.testing.assert_array_equal(nrm2[frozen], nrm[frozen])
+    np.testing.assert_array_equal(cp2[:, frozen], cp[:, frozen])
+    np.testing.assert_array_equal(nrm2[:, frozen], nrm[:, frozen])
     slope = np.sqrt(sum(ref_slope2(phi, ax) for ax in range(3)))
     np.testing.assert_allclose(d[frozen], (np.abs(phi) / slope)[frozen], rtol=1e-12)
     g = np.stack(np.gradient(phi), axis=-1)  # the normal: central differences, one-sided at the walls
     n = g / np.linalg.norm(g, axis=-1, keepdims=True)
-    np.testing.assert_allclose(nrm[..., :3][frozen], n[frozen], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(nrm[:3, frozen].T, n[frozen], rtol=0, atol=1e-12)
     ijk = np.stack(np.meshgrid(*[np.arange(s) for s in phi.shape], indexing="ij"), -1)
     want_cp = ijk - (np.sign(phi) * np.abs(phi) / slope)[..., None] * n
-    np.testing.assert_allclose(cp[frozen], want_cp[frozen], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cp[:, frozen].T, want_cp[frozen], rtol=0, atol=1e-12)
     # cells whose |∇φ| is within the tolerance of 1, or of the stencil's own error at their curvature
     # (KEEP_CURV Σ (∂²φ/∂a²)², cells, 0 along an axis at a wall, at most KEEP_CURV_MAX), are kept as they
     # are, the others rescaled
