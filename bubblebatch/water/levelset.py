@@ -257,8 +257,8 @@ def _carry_rows(rows, free, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
     branch-free, so the loops over k vectorise; a neighbour row with no moved cell is skipped whole.
     """
     nx, ny, nz = d0.shape
-    for t in prange(rows.shape[0]):
-        i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+    for row in prange(rows.shape[0]):
+        i, j, k0, k1 = rows[row, 0], rows[row, 1], rows[row, 2], rows[row, 3]
         m = k1 - k0
         best = np.empty(m)
         src = np.empty(m, np.int64)  # the winning neighbour, (da + 1) 9 + (db + 1) 3 + (dc + 1); 13: its own
@@ -276,24 +276,24 @@ def _carry_rows(rows, free, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
                     continue
                 for dc in range(-1, 2):
                     code = (a - i + 1) * 9 + (b - j + 1) * 3 + dc + 1
-                    lo, hi = max(k0, -dc), min(k1, nz - dc)
+                    lo, hi = max(k0, -dc), min(k1, nz - dc)  # the cells k whose neighbour k + dc is inside
+                    if hi <= lo:
+                        continue
+                    # views from index 0, so that the loops read and write consecutive addresses
+                    c0, c1, q0, q1 = lo + dc, hi + dc, lo - k0, hi - k0
+                    qx, qy, qz = cp0[0, a, b, c0:c1], cp0[1, a, b, c0:c1], cp0[2, a, b, c0:c1]
+                    ux, uy, uz, kap = n0[0, a, b, c0:c1], n0[1, a, b, c0:c1], n0[2, a, b, c0:c1], n0[3, a, b, c0:c1]
                     # the patch distances first, alone in their loop, which vectorises (with the
                     # updates below in it, it does not)
-                    for k in range(lo, hi):
-                        c = k + dc
-                        r_k[k - lo] = _patch_distance(
-                            i, j, k, cp0[0, a, b, c], cp0[1, a, b, c], cp0[2, a, b, c],
-                            n0[0, a, b, c], n0[1, a, b, c], n0[2, a, b, c], n0[3, a, b, c],
-                        )  # fmt: skip
-                    for k in range(lo, hi):
-                        c = k + dc
-                        q = k - k0
-                        mv = moved0[a, b, c]
-                        offered[q] |= mv
-                        r = r_k[k - lo]
-                        take = mv & (d0[a, b, c] != np.inf) & (r < best[q])
-                        best[q] = r if take else best[q]
-                        src[q] = code if take else src[q]
+                    for t in range(hi - lo):
+                        r_k[t] = _patch_distance(i, j, lo + t, qx[t], qy[t], qz[t], ux[t], uy[t], uz[t], kap[t])
+                    mv, dn = moved0[a, b, c0:c1], d0[a, b, c0:c1]
+                    bq, sq, oq = best[q0:q1], src[q0:q1], offered[q0:q1]
+                    for t in range(hi - lo):
+                        oq[t] |= mv[t]
+                        take = mv[t] & (dn[t] != np.inf) & (r_k[t] < bq[t])
+                        bq[t] = r_k[t] if take else bq[t]
+                        sq[t] = code if take else sq[t]
         for q in range(m):
             k = k0 + q
             if not (free[i, j, k] and offered[q]):
