@@ -263,7 +263,6 @@ def _carry_rows(rows, free, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
         best = np.empty(m)
         src = np.empty(m, np.int64)  # the winning neighbour, (da + 1) 9 + (db + 1) 3 + (dc + 1); 13: its own
         offered = np.zeros(m, np.bool_)  # a neighbour moved
-        r_k = np.empty(m)  # the patch distances offered by one neighbour offset
         for q in range(m):
             best[q] = d0[i, j, k0 + q]
             src[q] = 13
@@ -279,20 +278,18 @@ def _carry_rows(rows, free, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
                     lo, hi = max(k0, -dc), min(k1, nz - dc)  # the cells k whose neighbour k + dc is inside
                     if hi <= lo:
                         continue
-                    # views from index 0, so that the loops read and write consecutive addresses
+                    # views from index 0: indexed as cp0[0, a, b, k + dc] and best[k - k0], the loop kept
+                    # a wrap-around select (for negative indices) in every address and did not vectorise
                     c0, c1, q0, q1 = lo + dc, hi + dc, lo - k0, hi - k0
                     qx, qy, qz = cp0[0, a, b, c0:c1], cp0[1, a, b, c0:c1], cp0[2, a, b, c0:c1]
                     ux, uy, uz, kap = n0[0, a, b, c0:c1], n0[1, a, b, c0:c1], n0[2, a, b, c0:c1], n0[3, a, b, c0:c1]
-                    # the patch distances first, alone in their loop, which vectorises (with the
-                    # updates below in it, it does not)
-                    for t in range(hi - lo):
-                        r_k[t] = _patch_distance(i, j, lo + t, qx[t], qy[t], qz[t], ux[t], uy[t], uz[t], kap[t])
                     mv, dn = moved0[a, b, c0:c1], d0[a, b, c0:c1]
                     bq, sq, oq = best[q0:q1], src[q0:q1], offered[q0:q1]
                     for t in range(hi - lo):
+                        r = _patch_distance(i, j, lo + t, qx[t], qy[t], qz[t], ux[t], uy[t], uz[t], kap[t])
                         oq[t] |= mv[t]
-                        take = mv[t] & (dn[t] != np.inf) & (r_k[t] < bq[t])
-                        bq[t] = r_k[t] if take else bq[t]
+                        take = mv[t] & (dn[t] != np.inf) & (r < bq[t])
+                        bq[t] = r if take else bq[t]
                         sq[t] = code if take else sq[t]
         for q in range(m):
             k = k0 + q
