@@ -291,19 +291,44 @@ def _nbsum(x, i, j, k):
     return x[i - 1, j, k] + x[i + 1, j, k] + x[i, j - 1, k] + x[i, j + 1, k] + x[i, j, k - 1] + x[i, j, k + 1]
 
 
+# The row kernels read and write 1D views of their rows that start at index 0 (padded rows have k0 >= 1,
+# so the centre view may start one cell early): indexed as x[i, j, k - 1], an index the compiler cannot
+# prove non-negative kept Numba's wrap-around select in every address, and the loops did not vectorise.
+# The arithmetic, and its order, is unchanged; sums stay in loops of their own, in order. Measured on
+# random rows, one process: the residual in 0.70 of the time at 128³ (0.82 at 64³), the matrix-vector
+# product 0.84, p = z + βp 0.75. Not _rbgs: its in-place, every-other-cell loop was slower on views
+# (3.6 against 3.1 ms a pair of half-sweeps at 128³).
+
+
+@kernel
+def _stencil_rows(x, diag, i, j, k0, k1):
+    """Views of row (i, j), cells k0..k1-1, for the 7-point stencil: x from k0 - 1 to k1 (the centre row
+    with its two ends), the four side rows of x, and diag."""
+    return (x[i, j, k0 - 1:k1 + 1], x[i - 1, j, k0:k1], x[i + 1, j, k0:k1], x[i, j - 1, k0:k1], x[i, j + 1, k0:k1],
+            diag[i, j, k0:k1])
+
+
+@kernel
+def _nbsum_rows(xc, xw, xe, xs, xn, q):
+    """_nbsum on the views of _stencil_rows at cell q of the row, in the same order."""
+    return xw[q] + xe[q] + xs[q] + xn[q] + xc[q] + xc[q + 2]
+
+
 @kernel(parallel="auto")
 def _matvec_dot(rows, diag, x, y, part):
     # y = A x, eq. (2): diag·x_c - Σ water neighbours (x is zero off water), and part[row] = Σ x·y (the
     # pᵀAp of CG)
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        xc, xw, xe, xs, xn, dr = _stencil_rows(x, diag, i, j, k0, k1)
+        yr = y[i, j, k0:k1]
+        for q in range(k1 - k0):
+            if dr[q] > 0.0:
+                yr[q] = dr[q] * xc[q + 1] - _nbsum_rows(xc, xw, xe, xs, xn, q)
         s = 0.0
-        for k in range(k0, k1):
-            d = diag[i, j, k]
-            if d > 0.0:
-                q = d * x[i, j, k] - _nbsum(x, i, j, k)
-                y[i, j, k] = q
-                s += x[i, j, k] * q
+        for q in range(k1 - k0):  # in order, apart from the loop above: a sum does not vectorise
+            if dr[q] > 0.0:
+                s += xc[q + 1] * yr[q]
         part[t] = s
 
 
@@ -311,10 +336,11 @@ def _matvec_dot(rows, diag, x, y, part):
 def _residual(rows, diag, x, b, r):
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0, k1):
-            d = diag[i, j, k]
-            if d > 0.0:
-                r[i, j, k] = b[i, j, k] - (d * x[i, j, k] - _nbsum(x, i, j, k))
+        xc, xw, xe, xs, xn, dr = _stencil_rows(x, diag, i, j, k0, k1)
+        br, rr = b[i, j, k0:k1], r[i, j, k0:k1]
+        for q in range(k1 - k0):
+            if dr[q] > 0.0:
+                rr[q] = br[q] - (dr[q] * xc[q + 1] - _nbsum_rows(xc, xw, xe, xs, xn, q))
 
 
 @kernel(parallel="auto")
@@ -358,9 +384,10 @@ def _first_red(rows, diag, x, b):
     # replaces zeroing x and the first half-sweep of a V-cycle level
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0, k1):
-            d = diag[i, j, k]
-            x[i, j, k] = b[i, j, k] / d if (d > 0.0 and ((i + j + k) & 1) == 0) else 0.0
+        dr, br, xr = diag[i, j, k0:k1], b[i, j, k0:k1], x[i, j, k0:k1]
+        for q in range(k1 - k0):
+            d = dr[q]
+            xr[q] = br[q] / d if (d > 0.0 and ((i + j + k0 + q) & 1) == 0) else 0.0
 
 
 @kernel
@@ -439,8 +466,7 @@ def _prolong_add(frows, fdiag, xc, x):
 def _copy_rows(rows, src, dst):
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0, k1):
-            dst[i, j, k] = src[i, j, k]
+        dst[i, j, k0:k1] = src[i, j, k0:k1]
 
 
 @kernel(parallel="auto")
@@ -478,15 +504,18 @@ def _update_xr(rows, alpha, p, q, x, r, part, first_red, diag, z):
     # the next V-cycle from r (_first_red, fused: r is read once)
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        xr, pr, rr, qr = x[i, j, k0:k1], p[i, j, k0:k1], r[i, j, k0:k1], q[i, j, k0:k1]
+        for c in range(k1 - k0):
+            xr[c] += alpha * pr[c]
+            rr[c] = rr[c] - alpha * qr[c]
+        if first_red:
+            dr, zr = diag[i, j, k0:k1], z[i, j, k0:k1]
+            for c in range(k1 - k0):
+                d = dr[c]
+                zr[c] = rr[c] / d if (d > 0.0 and ((i + j + k0 + c) & 1) == 0) else 0.0
         m = 0.0
-        for k in range(k0, k1):
-            x[i, j, k] += alpha * p[i, j, k]
-            rr = r[i, j, k] - alpha * q[i, j, k]
-            r[i, j, k] = rr
-            m = max(m, abs(rr))
-            if first_red:
-                d = diag[i, j, k]
-                z[i, j, k] = rr / d if (d > 0.0 and ((i + j + k) & 1) == 0) else 0.0
+        for c in range(k1 - k0):  # apart: a max does not vectorise (in the same order, the same bits anyway)
+            m = max(m, abs(rr[c]))
         part[t] = m
 
 
@@ -495,8 +524,9 @@ def _update_p(rows, beta, z, p):
     # p = z + β p
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0, k1):
-            p[i, j, k] = z[i, j, k] + beta * p[i, j, k]
+        zr, pr = z[i, j, k0:k1], p[i, j, k0:k1]
+        for c in range(k1 - k0):
+            pr[c] = zr[c] + beta * pr[c]
 
 
 @kernel(parallel="auto")
@@ -504,13 +534,14 @@ def _jacobi_dot(rows, diag, r, z, part):
     # z = D⁻¹ r, part[row] = Σ r·z
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        dr, rr, zr = diag[i, j, k0:k1], r[i, j, k0:k1], z[i, j, k0:k1]
+        for c in range(k1 - k0):
+            if dr[c] > 0.0:
+                zr[c] = rr[c] / dr[c]
         s = 0.0
-        for k in range(k0, k1):
-            d = diag[i, j, k]
-            if d > 0.0:
-                zz = r[i, j, k] / d
-                z[i, j, k] = zz
-                s += r[i, j, k] * zz
+        for c in range(k1 - k0):
+            if dr[c] > 0.0:
+                s += rr[c] * zr[c]
         part[t] = s
 
 
