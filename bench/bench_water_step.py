@@ -8,7 +8,8 @@ throughput against a STREAM-style triad, and memory per cell.
   of the total is printed too: it counts the PLS reseeding every 20 substeps, which the median skips.
 * tiles: the same dt stepped alternately in a tank 25 % full and in a full one (filled to the brim),
   both at rest; the ratio is the median of the per-pair ratios (each pair back to back, so under the
-  same load), with the default warm-started pressure solve and with a cold one. Goal: ≤ 0.35.
+  same load), with the default warm-started pressure solve and with a cold one, and cold with
+  ``surface = "levelset"`` (no marker particles). Goal: ≤ 0.35.
 * throughput: SL advection of a scalar on the whole 64³ grid, counted as 5 doubles a cell (q and the
   three velocity components read, q written), against a triad a = b + s c on 2²⁴ doubles (3 doubles an
   element), both on the same threads in the same run.
@@ -159,12 +160,15 @@ def main(argv=None) -> dict:
         print(f"  {kw or 'default (pls, bfecc)'}: total {r['median_s']['total']:.3f} s (mean {r['mean_total_s']:.3f})  "
               f"[{stages}]  pressure its {min(r['pressure_iterations'])}-{max(r['pressure_iterations'])}", flush=True)
     # tanks at rest: with the warm start their hydrostatic pressure is nearly exact from the last
-    # substep, which makes the full tank's projection almost free; cold, the solve does full work
+    # substep, which makes the full tank's projection almost free; cold, the solve does full work.
+    # Cold with a plain level set too: the marker particles' work follows the surface's area, and the
+    # full tank, its surface on the lid, has almost none
     for n in args.tiles_n or [args.n]:
-        for kw in ({}, {"pressure_warm_start": False}):
+        for kw in ({}, {"pressure_warm_start": False}, {"pressure_warm_start": False, "surface": "levelset"}):
             t = bench_tiles(n, args.steps, **kw)
             out.setdefault("tiles", []).append({"n": n, "settings": kw, **t})
-            print(f"  {n}³{' cold solve' if kw else ''}: 25 % full / full tank: {t['quarter_s']:.3f} s / "
+            label = (" cold solve" if kw else "") + (", level set" if "surface" in kw else "")
+            print(f"  {n}³{label}: 25 % full / full tank: {t['quarter_s']:.3f} s / "
                   f"{t['full_s']:.3f} s, ratio {t['ratio']:.2f} (active tiles {t['active_fraction_quarter']:.2f}); "
                   "per stage " + "  ".join(f"{k} {v:.2f}" for k, v in t["stage_ratio"].items() if k != "total"),
                   flush=True)
