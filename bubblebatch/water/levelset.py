@@ -396,8 +396,9 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     # reach passes give every cell of `near` a value; without a band its outer layers are the
     # boundary of the sweeping below, so two more passes let them find their best closest point
     for _ in range(reach if cap < np.inf else reach + 2):
-        # a pass visits only the cells beside one that moved in the last (no other can change; on a
-        # 64³ slosh 10-34 k of the band's 68 k cells), and clears the marks it does not write
+        # a pass visits only the rows of the cells beside one that moved in the last (no other cell can
+        # change; on a 64³ slosh 10-34 k of the band's 68 k cells); its marks start cleared, and it sets
+        # those of the cells it writes
         rows = mask_rows(dilate_cells(state[3], 1) & free)
         buf[3][...] = False
         _carry_rows(rows, free, *state, *buf)
