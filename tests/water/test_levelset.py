@@ -9,7 +9,9 @@ import trimesh
 from bubblebatch.water.levelset import (
     KEEP_CURV,
     KEEP_CURV_MAX,
+    _carry_rows,
     _interface_points,
+    _patch_distance,
     box_sdf,
     cell_centres,
     initial_phi,
@@ -18,6 +20,7 @@ from bubblebatch.water.levelset import (
     sphere_sdf,
     water_volume,
 )
+from bubblebatch.water.grid import dilate_cells, mask_rows
 from bubblebatch.water.sampling import sample_cell
 
 N = 40
@@ -220,3 +223,57 @@ def test_open_meshes_are_rejected():
     mesh.update_faces(np.arange(len(mesh.faces)) > 0)
     with pytest.raises(ValueError):
         mesh_sdf(mesh, (8, 8, 8), O, 0.1)
+
+
+def reference_carry(free, d0, cp0, n0, moved0):
+    """One closest-point pass, cell by cell: a free cell beside a moved cell takes the nearest patch of
+    its moved neighbours (26 and itself, in C order; only a strictly nearer one replaces the cell's)."""
+    d1, cp1, n1 = d0.copy(), cp0.copy(), n0.copy()
+    moved1 = np.zeros(d0.shape, bool)
+    for i, j, k in np.argwhere(free):
+        best, src, offered = d0[i, j, k], (i, j, k), False
+        for a in range(max(i - 1, 0), min(i + 2, d0.shape[0])):
+            for b in range(max(j - 1, 0), min(j + 2, d0.shape[1])):
+                for c in range(max(k - 1, 0), min(k + 2, d0.shape[2])):
+                    if not moved0[a, b, c]:
+                        continue
+                    offered = True
+                    if d0[a, b, c] == np.inf:
+                        continue
+                    r = _patch_distance(i, j, k, *cp0[:, a, b, c], *n0[:, a, b, c])
+                    if r < best:
+                        best, src = r, (a, b, c)
+        if offered:
+            d1[i, j, k] = best
+            cp1[(slice(None),) + (i, j, k)] = cp0[(slice(None),) + src]
+            n1[(slice(None),) + (i, j, k)] = n0[(slice(None),) + src]
+            moved1[i, j, k] = src != (i, j, k)
+    return d1, cp1, n1, moved1
+
+
+def test_closest_point_pass_matches_a_cell_by_cell_reference():
+    """levelset._carry_rows (one offset at a time along each row, vectorised) takes, bit for bit, the
+    patch a cell-by-cell pass over the 27 neighbours takes, ties and unreached cells included."""
+    rng = np.random.default_rng(7)
+    shape = (7, 6, 9)
+    for trial in range(4):
+        d0 = rng.uniform(0.0, 4.0, shape)
+        d0[rng.random(shape) < 0.3] = np.inf
+        d0[rng.random(shape) < 0.1] = 1.5  # ties
+        cp0 = np.stack(np.indices(shape)).astype(float) + rng.uniform(-1.5, 1.5, (3,) + shape)
+        nrm = rng.standard_normal((3,) + shape)
+        n0 = np.concatenate([nrm / np.linalg.norm(nrm, axis=0), rng.uniform(-0.25, 0.25, (1,) + shape)])
+        moved0 = rng.random(shape) < (0.15 if trial < 2 else 0.6)
+        free = rng.random(shape) < 0.8
+        # exact ties: cells holding a moved neighbour's patch at exactly its distance keep their own
+        for i, j, k in np.argwhere(rng.random(shape) < 0.2):
+            a, b, c = (min(max(v + int(rng.integers(-1, 2)), 0), n - 1) for v, n in zip((i, j, k), shape))
+            if (a, b, c) != (i, j, k) and moved0[a, b, c] and d0[a, b, c] < np.inf:
+                cp0[:, i, j, k], n0[:, i, j, k] = cp0[:, a, b, c], n0[:, a, b, c]
+                d0[i, j, k] = _patch_distance(i, j, k, *cp0[:, a, b, c], *n0[:, a, b, c])
+        want = reference_carry(free, d0, cp0, n0, moved0)
+        got = [d0.copy(), cp0.copy(), n0.copy(), np.zeros(shape, np.bool_)]
+        rows = mask_rows(dilate_cells(moved0, 1) & free)
+        _carry_rows(rows, free, d0, cp0, n0, moved0, *got)
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
