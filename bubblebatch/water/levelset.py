@@ -392,7 +392,9 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     near = dilate_cells(frozen, reach)
     free = near & ~frozen
     buf = (d2, cp2, nrm2, np.zeros(phi.shape, np.bool_))
-    state = (d, cp, nrm, frozen.copy())  # before the first pass the interface cells offer their points
+    # before the first pass the interface cells offer their points; the passes reuse (and clear) the
+    # mask, which nothing reads once `free` is known, so it needs no copy
+    state = (d, cp, nrm, frozen)
     # reach passes give every cell of `near` a value; without a band its outer layers are the
     # boundary of the sweeping below, so two more passes let them find their best closest point
     for _ in range(reach if cap < np.inf else reach + 2):
