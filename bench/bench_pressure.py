@@ -5,7 +5,8 @@ right-hand side is one substep of gravity (dt = 0.01 s) on the water at rest plu
 solve has both the hydrostatic (lowest-frequency) and a rotational part. Both solvers stop at
 ||r||∞ ≤ 1e-6 ||b||∞. For every resolution: iterations, final residual, median seconds of several
 solves, and the MGPCG / Jacobi-PCG speed-up as the median of the per-repetition ratios (each pair run
-back to back, so the ratio is measured under the same load). Goals: ≤ 15 iterations and ≥ 8× faster
+back to back, so the ratio is measured under the same load). Both solvers keep their work vectors in one
+``Scratch`` from solve to solve, as the water solver does from substep to substep. Goals: ≤ 15 iterations and ≥ 8× faster
 than Jacobi-PCG at 128³; iterations at 256³ ≤ 1.3× those at 64³.
 
 ``--baseline FILE`` (another version of bubblebatch/water/pressure.py, e.g. a copy of the committed one)
@@ -32,6 +33,7 @@ import numpy as np
 
 from bubblebatch.jit import set_threads
 from bubblebatch.water import pressure as P
+from bubblebatch.water.scratch import Scratch
 
 OUT = Path(__file__).resolve().parent / "out" / "pressure.json"
 TOLERANCE = 1e-6
@@ -94,11 +96,12 @@ def run(n: int, reps: int, jacobi_reps: int) -> dict:
     out = {"n": n, "unknowns": system.unknowns, "levels": len(system.levels), "assemble_s": t_asm}
     mg_t, jac_t, ratios = [], [], []
     mg = jac = None
+    scratch = Scratch()
     for r in range(max(reps, jacobi_reps)):
-        _, mg = P.solve(system, b, method="mgpcg", tolerance=TOLERANCE, max_iterations=200)
+        _, mg = P.solve(system, b, method="mgpcg", tolerance=TOLERANCE, max_iterations=200, scratch=scratch)
         mg_t.append(mg.seconds)
         if r < jacobi_reps:
-            _, jac = P.solve(system, b, method="jacobi", tolerance=TOLERANCE, max_iterations=20000)
+            _, jac = P.solve(system, b, method="jacobi", tolerance=TOLERANCE, max_iterations=20000, scratch=scratch)
             jac_t.append(jac.seconds)
             ratios.append(jac.seconds / mg.seconds)
     out.update({

@@ -51,6 +51,7 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
+from . import scratch as work
 from .grid import extent_rows, zero_rows
 
 AIR, WATER, SOLID = 0, 1, 2
@@ -678,9 +679,6 @@ class Level:
     unknowns: int = 0       # cells with diag > 0
     par: bool = True        # the level's rows are worth a parallel launch
     band_par: bool = True
-    x: np.ndarray | None = None
-    b: np.ndarray | None = None
-    r: np.ndarray | None = None
 
 
 @dataclass
@@ -714,19 +712,28 @@ class PoissonSystem:
     def unknowns(self) -> int:
         return self.fine.unknowns
 
-    def zeros(self) -> np.ndarray:
-        return np.zeros(_padded(self.shape))
+    def zeros(self, scratch: work.Scratch | None = None, name: str = "") -> np.ndarray:
+        """A zero padded vector: new, or with a ``scratch`` its zero-kept view ``name`` (whose zeros the
+        caller puts back with ``clear``)."""
+        return work.zeros(scratch, name, _padded(self.shape))
 
-    def pad(self, q: np.ndarray, scale: float = 1.0, q_prev: np.ndarray | None = None, ratio: float = 0.0) -> np.ndarray:
+    def clear(self, *vectors: np.ndarray) -> None:
+        """Zero padded vectors written on the fine level's rows only (as every vector of the solve is)."""
+        f = self.fine
+        for q in vectors:
+            zero_rows(f.rows, q, parallel=f.par)
+
+    def pad(self, q: np.ndarray, scale: float = 1.0, q_prev: np.ndarray | None = None, ratio: float = 0.0,
+            out: np.ndarray | None = None) -> np.ndarray:
         """A cell field (nx, ny, nz), times ``scale``, as a padded vector, zero off the water cells
         (written on the water's rows only: the cost follows the water). With ``q_prev``, the field
-        extrapolated linearly, q + ratio·(q - q_prev)."""
+        extrapolated linearly, q + ratio·(q - q_prev). ``out``: a zero padded vector to write it into."""
         q = np.ascontiguousarray(q, np.float64)
         prev = q if q_prev is None else np.ascontiguousarray(q_prev, np.float64)
         for a in (q, prev):
             if a.shape != self.shape:
                 raise ValueError(f"field has shape {a.shape}, the system {self.shape}")
-        out = self.zeros()
+        out = self.zeros() if out is None else out
         f = self.fine
         _pad(f.rows, f.diag, q, prev, float(ratio) if q_prev is not None else 0.0, float(scale), out, parallel=f.par)
         return out
@@ -795,17 +802,32 @@ class VCycle:
     Going down: ``smoothing`` red-black sweeps, then ``boundary`` red-black sweeps on the boundary band;
     coming up the same in the mirrored order (band first, black-red); bottom: ``bottom`` red-black then
     ``bottom`` black-red sweeps. The mirrored sequence makes M symmetric.
+
+    Its work vectors (every level's residual but the bottom's; a coarse level's x and b) are new zero
+    arrays, or with a ``scratch`` zero-kept views of it, which ``clear`` puts the zeros back into.
     """
 
-    def __init__(self, system: PoissonSystem, smoothing: int = 1, boundary: int = 4, bottom: int = 20):
+    def __init__(self, system: PoissonSystem, smoothing: int = 1, boundary: int = 4, bottom: int = 20,
+                 scratch: work.Scratch | None = None):
         self.levels = system.levels
         self.nu = max(1, int(smoothing))
         self.nb = int(boundary)
         self.bottom = int(bottom)
-        for lev in self.levels[1:]:
-            lev.x, lev.b, lev.r = (np.zeros(lev.label.shape) for _ in range(3))
-        f = self.levels[0]
-        f.r = np.zeros(f.label.shape)
+
+        def vec(lvl, name):
+            return work.zeros(scratch, f"pressure_mg{lvl}_{name}", self.levels[lvl].label.shape)
+
+        n = len(self.levels)
+        self.r = [vec(lvl, "r") for lvl in range(n - 1)] + [None]
+        self.x = [None] + [vec(lvl, "x") for lvl in range(1, n)]  # the fine level's x and b are z and r
+        self.b = [None] + [vec(lvl, "b") for lvl in range(1, n)]
+
+    def clear(self) -> None:
+        """Zero the work vectors again (every kernel writes a level's vectors on its rows only)."""
+        for lev, vectors in zip(self.levels, zip(self.r, self.x, self.b)):
+            for q in vectors:
+                if q is not None:
+                    zero_rows(lev.rows, q, parallel=lev.par)
 
     @property
     def takes_first_red(self) -> bool:
@@ -839,14 +861,14 @@ class VCycle:
         the fine level's first red half-sweep already (see ``takes_first_red``)."""
         levels = self.levels
         n = len(levels)
-        xs = [z] + [lev.x for lev in levels[1:]]
-        bs = [r] + [lev.b for lev in levels[1:]]
+        xs = [z] + self.x[1:]
+        bs = [r] + self.b[1:]
         for lvl in range(n - 1):
             lev = levels[lvl]
             self._down(lev, xs[lvl], bs[lvl], first_red_done and lvl == 0)
-            _residual(lev.rows, lev.diag, xs[lvl], bs[lvl], lev.r, parallel=lev.par)
+            _residual(lev.rows, lev.diag, xs[lvl], bs[lvl], self.r[lvl], parallel=lev.par)
             nxt = levels[lvl + 1]
-            _restrict(nxt.rows, nxt.diag, lev.r, bs[lvl + 1], parallel=lev.par)
+            _restrict(nxt.rows, nxt.diag, self.r[lvl], bs[lvl + 1], parallel=lev.par)
         bot = levels[-1]
         zero_rows(bot.rows, xs[-1], parallel=False)
         _gs_serial(bot.rows, bot.diag, xs[-1], bs[-1], self.bottom, False)
@@ -861,16 +883,38 @@ class VCycle:
 
 def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolerance: float = 1e-6,
           max_iterations: int = 200, smoothing: int = 1, boundary: int = 4, bottom: int = 20,
-          x0: np.ndarray | None = None):
+          x0: np.ndarray | None = None, scratch: work.Scratch | None = None):
     """Solve A x = b (padded vectors) by PCG: ``method`` "mgpcg" (V-cycle), "jacobi" or "cg" (none).
 
     Stops when ||r||∞ ≤ tolerance·||b||∞ (the same test with or without a first guess). ``x0``: a first
     guess (padded, zero off the water, e.g. ``system.pad``); PCG then starts from r = b - A x0.
-    Returns (x padded, SolveInfo).
+    ``scratch``: where the work vectors live (r, z, q, p and the V-cycle's), as zero-kept views that the
+    solve zeroes again on its rows before it returns. Kept by the caller from solve to solve, their
+    memory is mapped once: new vectors cost a 128³ tank's solve 11-20 k page faults, at 1.3 µs each
+    here, about a tenth of its time. Returns (x padded and new, SolveInfo).
     """
     if method not in METHODS:
         raise ValueError(f"unknown pressure method {method!r}; expected one of {METHODS}")
     t0 = time.perf_counter()
+    used: list = []  # the work vectors handed out so far, and the V-cycle
+    try:
+        return _pcg(system, b, method, tolerance, max_iterations, smoothing, boundary, bottom, x0, scratch, used, t0)
+    finally:
+        if scratch is not None:
+            for v in used:
+                if isinstance(v, VCycle):
+                    v.clear()
+                else:
+                    system.clear(v)
+
+
+def _pcg(system, b, method, tolerance, max_iterations, smoothing, boundary, bottom, x0, scratch, used, t0):
+    # solve's PCG; every work vector and the V-cycle go into ``used`` as they are made
+
+    def vector(name):
+        used.append(system.zeros(scratch, "pressure_" + name))
+        return used[-1]
+
     f = system.fine
     rows, diag, par = f.rows, f.diag, f.par
     nrows = rows.shape[0]
@@ -878,7 +922,7 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
     x = system.zeros()
     if nrows == 0:
         return x, SolveInfo(0, 0.0, True, time.perf_counter() - t0, method, 0, len(system.levels))
-    r = system.zeros()
+    r = vector("r")
     _copy_rows(rows, b, r, parallel=par)  # vectors live on the water rows only: no whole-grid copies
     _absmax_rows(rows, r, part, parallel=par)
     bnorm = float(part[:nrows].max())
@@ -891,10 +935,12 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
         res0 = float(part[:nrows].max()) / bnorm
         if res0 <= tolerance:
             return x, SolveInfo(0, res0, True, time.perf_counter() - t0, method, system.unknowns, len(system.levels))
-    z = system.zeros()
-    q = system.zeros()
+    z = vector("z")
+    q = vector("q")
     pr = part[:nrows]
-    precond = VCycle(system, smoothing, boundary, bottom) if method == "mgpcg" else None
+    precond = VCycle(system, smoothing, boundary, bottom, scratch) if method == "mgpcg" else None
+    if precond is not None:
+        used.append(precond)
     # the update of x and r also does the next V-cycle's first red half-sweep into z (r is read once)
     first_red = precond is not None and precond.takes_first_red
 
@@ -910,7 +956,7 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
         return serial_sum(pr)
 
     rz = apply_m(False)
-    p = system.zeros()
+    p = vector("p")
     _copy_rows(rows, z, p, parallel=par)
     res = 1.0
     it = 0
@@ -935,9 +981,9 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
     return x, info
 
 
-def rhs(system: PoissonSystem, u, v, w) -> np.ndarray:
-    """b of eq. (2) as a padded vector."""
-    b = system.zeros()
+def rhs(system: PoissonSystem, u, v, w, out: np.ndarray | None = None) -> np.ndarray:
+    """b of eq. (2) as a padded vector (new, or written into the zero padded vector ``out``)."""
+    b = system.zeros() if out is None else out
     f = system.fine
     _rhs(f.rows, f.label, u, v, w, system.dx, b, parallel=f.par)
     return b
@@ -971,7 +1017,8 @@ class ProjectResult:
 def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: bool = True, up_axis: int = 1,
             solid=None, theta_min: float = 0.01, tolerance: float = 1e-6, max_iterations: int = 200,
             method: str = "mgpcg", gravity: float = 0.0, guess: np.ndarray | None = None,
-            guess_prev: np.ndarray | None = None, guess_ratio: float = 0.0) -> ProjectResult:
+            guess_prev: np.ndarray | None = None, guess_ratio: float = 0.0,
+            scratch: work.Scratch | None = None) -> ProjectResult:
     """Make the MAC velocity (u, v, w) (m/s, modified in place) divergence-free in the water φ < 0.
 
     p = 0 on the free surface (ghost fluid, eq. 3), zero normal velocity on the box walls (the top too
@@ -980,13 +1027,18 @@ def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: boo
     touching water are left as they are. ``guess``: an (nx, ny, nz) pressure (Pa) to start the solve
     from, such as the last substep's (read on today's water cells only); with ``guess_prev``, the
     one before it, the guess is extrapolated linearly in time: guess + guess_ratio·(guess - guess_prev),
-    guess_ratio = dt / the last substep's dt.
+    guess_ratio = dt / the last substep's dt. ``scratch``: where the right-hand side, the first guess and
+    the solve's work vectors live (see ``solve``); the result's x is new.
     """
     system = assemble(phi, dx, open_top=open_top, up_axis=up_axis, solid=solid, theta_min=theta_min)
     if gravity:
         add_body_force(system, (u, v, w)[up_axis], up_axis, -gravity * dt)
-    b = rhs(system, u, v, w)
-    x0 = None if guess is None else system.pad(guess, dt / density, guess_prev, guess_ratio)
-    x, info = solve(system, b, method=method, tolerance=tolerance, max_iterations=max_iterations, x0=x0)
+    b = rhs(system, u, v, w, system.zeros(scratch, "pressure_b"))
+    x0 = None if guess is None else system.pad(guess, dt / density, guess_prev, guess_ratio,
+                                               system.zeros(scratch, "pressure_x0"))
+    x, info = solve(system, b, method=method, tolerance=tolerance, max_iterations=max_iterations, x0=x0,
+                    scratch=scratch)
+    if scratch is not None:
+        system.clear(*(a for a in (b, x0) if a is not None))
     apply_pressure(system, x, u, v, w)
     return ProjectResult(info, system, x, density / dt)

@@ -185,7 +185,8 @@ class WaterSolver:
         self._water_volume = None
         # BFECC's five temporaries, shared by the four fields and kept from substep to substep: 41 B/cell
         # more at the substep's peak (the projection), for no OS page faults in them (measured on a
-        # 25 %-full 128³ tank: advection 0.12 s a substep kept, 0.18 s released after each substep)
+        # 25 %-full 128³ tank: advection 0.12 s a substep kept, 0.18 s released after each substep);
+        # likewise the projection's work vectors (pressure.solve), which the solve leaves all zero
         self._scratch = Scratch()
         # the pressure (Pa) of the last two substeps and the last one's dt: the next solve's first
         # guess, extrapolated linearly in time (measured on the 64³ slosh: 7-8 iterations a solve
@@ -351,6 +352,7 @@ class WaterSolver:
             un, vn, wn, phi, h, dt, s.density, open_top=s.open_top, up_axis=s.up_axis, solid=self.solid,
             theta_min=s.theta_min, tolerance=s.pressure_tolerance, max_iterations=s.pressure_max_iterations,
             method=s.pressure_method, gravity=s.gravity, guess=guess, guess_prev=prev, guess_ratio=ratio,
+            scratch=self._scratch,
         )  # fmt: skip
         self.grid.u, self.grid.v, self.grid.w = un, vn, wn
         if s.pressure_warm_start:

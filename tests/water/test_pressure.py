@@ -336,3 +336,27 @@ def test_a_first_guess_keeps_the_stopping_test_and_saves_iterations():
     assert warm.iterations < cold.iterations
     r = (b - system.matvec(x))[water]
     assert np.abs(r).max() <= 1e-6 * np.abs(b).max()
+
+
+def test_a_kept_scratch_gives_the_same_bits_and_is_left_all_zero():
+    # one scratch through projections of different water (a high tank, then a low one, whose rows miss
+    # cells the first wrote) and every method: the same bits as new vectors, and zeros left behind
+    from bubblebatch.water.scratch import Scratch
+
+    scratch = Scratch()
+    rng = np.random.default_rng(11)
+    for fill, amp, method in ((0.7, 0.1, "mgpcg"), (0.3, 0.15, "mgpcg"), (0.5, 0.05, "jacobi"), (0.4, 0.1, "cg")):
+        phi, dx = wavy_tank(18, fill=fill, amp=amp)
+        guess = rng.standard_normal(phi.shape)
+        outs = []
+        for sc in (None, scratch):
+            u, v, w = random_mac(phi.shape, 12)
+            res = P.project(u, v, w, phi, dx, 0.01, 1000.0, gravity=9.81, guess=guess, method=method,
+                            tolerance=1e-9, max_iterations=2000, scratch=sc)
+            outs.append((u, v, w, res.x, res.info.iterations))
+        assert outs[0][4] == outs[1][4] > 0
+        assert all(np.array_equal(a, b) for a, b in zip(outs[0][:4], outs[1][:4]))
+        names = set(scratch._flat)
+        assert {"pressure_b", "pressure_x0", "pressure_r", "pressure_z", "pressure_q", "pressure_p"} <= names
+        assert all(not buf.any() for buf in scratch._flat.values())
+    assert any(n.startswith("pressure_mg") for n in names)
