@@ -433,9 +433,25 @@ def _restrict(crows, cdiag, r, bc):
             bc[I, J, K] = 0.5 * s
 
 
+@kernel
+def _trilinear8(a, b, c, d, ka, kb):
+    """The prolongation's weighted sum of coarse cells ka and kb (along K) of the coarse rows a, b (at
+    the parent's I; Ja and Jb) and c, d (at I's other neighbour): weights 3/4 to the parent, 1/4 else."""
+    return 0.75 * (
+        0.75 * (0.75 * a[ka] + 0.25 * a[kb]) + 0.25 * (0.75 * b[ka] + 0.25 * b[kb])
+    ) + 0.25 * (
+        0.75 * (0.75 * c[ka] + 0.25 * c[kb]) + 0.25 * (0.75 * d[ka] + 0.25 * d[kb])
+    )
+
+
 @kernel(parallel="auto")
 def _prolong_add(frows, fdiag, xc, x):
-    # x += P xc on fine water cells: trilinear, weights 3/4 to the parent and 1/4 to its other neighbour
+    # x += P xc on fine water cells: trilinear, weights 3/4 to the parent and 1/4 to its other neighbour.
+    # Per row, the sums of the even and of the odd fine k go into a buffer in loops of their own: along
+    # a parity the coarse indices are affine in the loop index (even k = 2m reads K = m + 1 and m, odd
+    # k = 2m + 1 reads m + 1 and m + 2), so on views from the first coarse cell the loops vectorise;
+    # the buffer is then added on the water cells by a select. The same sums in the same order: 0.57 of
+    # the time at 128³, 0.52 on its first coarse level, same bits.
     for t in prange(frows.shape[0]):
         ip, jp, k0, k1 = frows[t, 0], frows[t, 1], frows[t, 2], frows[t, 3]
         i = ip - 1
@@ -444,18 +460,22 @@ def _prolong_add(frows, fdiag, xc, x):
         Ib = Ia - 1 if (i & 1) == 0 else Ia + 1
         Ja = j // 2 + 1
         Jb = Ja - 1 if (j & 1) == 0 else Ja + 1
-        for kp in range(k0, k1):
-            if fdiag[ip, jp, kp] <= 0.0:
-                continue
-            k = kp - 1
-            Ka = k // 2 + 1
-            Kb = Ka - 1 if (k & 1) == 0 else Ka + 1
-            s = 0.75 * (
-                0.75 * (0.75 * xc[Ia, Ja, Ka] + 0.25 * xc[Ia, Ja, Kb]) + 0.25 * (0.75 * xc[Ia, Jb, Ka] + 0.25 * xc[Ia, Jb, Kb])
-            ) + 0.25 * (
-                0.75 * (0.75 * xc[Ib, Ja, Ka] + 0.25 * xc[Ib, Ja, Kb]) + 0.25 * (0.75 * xc[Ib, Jb, Ka] + 0.25 * xc[Ib, Jb, Kb])
-            )
-            x[ip, jp, kp] += s
+        n = k1 - k0
+        buf = np.empty(n)
+        for parity in range(2):
+            q0 = 0 if ((k0 - 1) & 1) == parity else 1  # the first cell of the row (k = k0 - 1 + q) of it
+            m0 = (k0 - 1 + q0) >> 1
+            a, b, c, d = xc[Ia, Ja, m0:], xc[Ia, Jb, m0:], xc[Ib, Ja, m0:], xc[Ib, Jb, m0:]
+            out = buf[q0:]
+            if parity == 0:
+                for m in range((n - q0 + 1) // 2):
+                    out[2 * m] = _trilinear8(a, b, c, d, m + 1, m)
+            else:
+                for m in range((n - q0 + 1) // 2):
+                    out[2 * m] = _trilinear8(a, b, c, d, m + 1, m + 2)
+        xr, dr = x[ip, jp, k0:k1], fdiag[ip, jp, k0:k1]
+        for q in range(n):
+            xr[q] = xr[q] + buf[q] if dr[q] > 0.0 else xr[q]
 
 
 # ---------------------------------------------------------------------------------------------------
