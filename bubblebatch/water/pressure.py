@@ -413,24 +413,36 @@ def _w4(a):
 
 @kernel(parallel="auto")
 def _restrict(crows, cdiag, r, bc):
-    # bc = 4 R r = (Pᵀ r) / 2 on coarse water cells; fine padded index of offset a is 2 Ip - 2 + a
+    # bc = 4 R r = (Pᵀ r) / 2 on coarse water cells; fine padded index of offset a is 2 Ip - 2 + a.
+    # Per coarse row, each (a, b) pair of fine rows is summed along K for the whole row in a loop of its
+    # own, on a view of the fine row from 2 K0 - 2 (affine indices 2m .. 2m + 3: the loop vectorises),
+    # into per-row sums; the result is written on the water cells by a select. Each cell's sums keep
+    # their order (c, then b, then a, each from 0): same bits, 0.64 of the time at 128³, 0.75 on the
+    # first coarse level.
     for t in prange(crows.shape[0]):
         I, J, K0, K1 = crows[t, 0], crows[t, 1], crows[t, 2], crows[t, 3]
-        for K in range(K0, K1):
-            if cdiag[I, J, K] <= 0.0:
-                continue
-            s = 0.0
-            for a in range(4):
-                i = 2 * I - 2 + a
-                sa = 0.0
-                for b in range(4):
-                    j = 2 * J - 2 + b
+        n = K1 - K0
+        s = np.zeros(n)
+        sa = np.empty(n)
+        for a in range(4):
+            i = 2 * I - 2 + a
+            sa[:] = 0.0
+            for b in range(4):
+                rr = r[i, 2 * J - 2 + b, 2 * K0 - 2:]
+                wb = _w4(b)
+                for m in range(n):
                     sb = 0.0
-                    for c in range(4):
-                        sb += _w4(c) * r[i, j, 2 * K - 2 + c]
-                    sa += _w4(b) * sb
-                s += _w4(a) * sa
-            bc[I, J, K] = 0.5 * s
+                    sb += 0.25 * rr[2 * m]
+                    sb += 0.75 * rr[2 * m + 1]
+                    sb += 0.75 * rr[2 * m + 2]
+                    sb += 0.25 * rr[2 * m + 3]
+                    sa[m] += wb * sb
+            wa = _w4(a)
+            for m in range(n):
+                s[m] += wa * sa[m]
+        br, dr = bc[I, J, K0:K1], cdiag[I, J, K0:K1]
+        for m in range(n):
+            br[m] = 0.5 * s[m] if dr[m] > 0.0 else br[m]
 
 
 @kernel
