@@ -475,7 +475,7 @@ def _prolong_add(frows, fdiag, xc, x):
         n = k1 - k0
         buf = np.empty(n)
         for parity in range(2):
-            q0 = 0 if ((k0 - 1) & 1) == parity else 1  # the first cell of the row (k = k0 - 1 + q) of it
+            q0 = 0 if ((k0 - 1) & 1) == parity else 1  # the first q whose fine k = k0 - 1 + q has this parity
             m0 = (k0 - 1 + q0) >> 1
             a, b, c, d = xc[Ia, Ja, m0:], xc[Ia, Jb, m0:], xc[Ib, Ja, m0:], xc[Ib, Jb, m0:]
             out = buf[q0:]
@@ -922,8 +922,9 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
     guess (padded, zero off the water, e.g. ``system.pad``); PCG then starts from r = b - A x0.
     ``scratch``: where the work vectors live (r, z, q, p and the V-cycle's), as zero-kept views that the
     solve zeroes again on its rows before it returns. Kept by the caller from solve to solve, their
-    memory is mapped once: new vectors cost a 128³ tank's solve 11-20 k page faults, at 1.3 µs each
-    here, about a tenth of its time. Returns (x padded and new, SolveInfo).
+    memory is mapped once: new vectors cost a 128³ tank's solve 11-20 k page faults (1.3 µs each here),
+    and a kept scratch solves in 0.95 of the time at 128³, 0.91 at 64³. Returns (x padded and new,
+    SolveInfo).
     """
     if method not in METHODS:
         raise ValueError(f"unknown pressure method {method!r}; expected one of {METHODS}")
@@ -1066,11 +1067,14 @@ def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: boo
     if gravity:
         add_body_force(system, (u, v, w)[up_axis], up_axis, -gravity * dt)
     b = rhs(system, u, v, w, system.zeros(scratch, "pressure_b"))
-    x0 = None if guess is None else system.pad(guess, dt / density, guess_prev, guess_ratio,
-                                               system.zeros(scratch, "pressure_x0"))
-    x, info = solve(system, b, method=method, tolerance=tolerance, max_iterations=max_iterations, x0=x0,
-                    scratch=scratch)
-    if scratch is not None:
-        system.clear(*(a for a in (b, x0) if a is not None))
+    x0 = None
+    try:
+        if guess is not None:
+            x0 = system.pad(guess, dt / density, guess_prev, guess_ratio, system.zeros(scratch, "pressure_x0"))
+        x, info = solve(system, b, method=method, tolerance=tolerance, max_iterations=max_iterations, x0=x0,
+                        scratch=scratch)
+    finally:
+        if scratch is not None:  # put back the zeros, as solve does for its own vectors
+            system.clear(*(a for a in (b, x0) if a is not None))
     apply_pressure(system, x, u, v, w)
     return ProjectResult(info, system, x, density / dt)
