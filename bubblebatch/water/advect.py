@@ -392,10 +392,10 @@ class _Advector:
         # they are zero: scratch views kept zero between calls, each pass putting back the zeros it
         # overwrote, which costs the rows rather than the grid (a whole-grid copy of q each, before)
         final, mid, wide = self._rows(q.shape, kind, 3)
-        q_hat = work.zeros(sc, "bfecc_q_hat", q.shape)
+        q_hat = work.zeros(sc, work.SHARED_ZEROS[0], q.shape)
         g = [work.empty(sc, "bfecc_trace_" + a, q.shape) for a in "xyz"]
         _forward_rows(q, u, v, w, kind, self.dt_dx, wide, q_hat, *g)  # q^ = A(q^n)
-        q_tilde = work.zeros(sc, "bfecc_q_tilde", q.shape)
+        q_tilde = work.zeros(sc, work.SHARED_ZEROS[1], q.shape)
         _compensate_rows(q, q_hat, u, v, w, kind, self.dt_dx, mid, q_tilde)  # q~ = q^n + (q^n - q_)/2
         _limited_rows(q, q_tilde, *g, final, out)  # q^{n+1} = A(q~)
         zero_rows(wide, q_hat)

@@ -945,7 +945,7 @@ def _pcg(system, b, method, tolerance, max_iterations, smoothing, boundary, bott
     # solve's PCG; every work vector and the V-cycle go into ``used`` as they are made
 
     def vector(name):
-        used.append(system.zeros(scratch, "pressure_" + name))
+        used.append(system.zeros(scratch, name))
         return used[-1]
 
     f = system.fine
@@ -955,7 +955,7 @@ def _pcg(system, b, method, tolerance, max_iterations, smoothing, boundary, bott
     x = system.zeros()
     if nrows == 0:
         return x, SolveInfo(0, 0.0, True, time.perf_counter() - t0, method, 0, len(system.levels))
-    r = vector("r")
+    r = vector(work.SHARED_ZEROS[0])  # shared with BFECC (scratch.SHARED_ZEROS)
     _copy_rows(rows, b, r, parallel=par)  # vectors live on the water rows only: no whole-grid copies
     _absmax_rows(rows, r, part, parallel=par)
     bnorm = float(part[:nrows].max())
@@ -968,8 +968,8 @@ def _pcg(system, b, method, tolerance, max_iterations, smoothing, boundary, bott
         res0 = float(part[:nrows].max()) / bnorm
         if res0 <= tolerance:
             return x, SolveInfo(0, res0, True, time.perf_counter() - t0, method, system.unknowns, len(system.levels))
-    z = vector("z")
-    q = vector("q")
+    z = vector(work.SHARED_ZEROS[1])
+    q = vector("pressure_q")
     pr = part[:nrows]
     precond = VCycle(system, smoothing, boundary, bottom, scratch) if method == "mgpcg" else None
     if precond is not None:
@@ -989,7 +989,7 @@ def _pcg(system, b, method, tolerance, max_iterations, smoothing, boundary, bott
         return serial_sum(pr)
 
     rz = apply_m(False)
-    p = vector("p")
+    p = vector("pressure_p")
     _copy_rows(rows, z, p, parallel=par)
     res = 1.0
     it = 0

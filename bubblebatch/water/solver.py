@@ -186,7 +186,8 @@ class WaterSolver:
         # BFECC's five temporaries, shared by the four fields and kept from substep to substep: 41 B/cell
         # more at the substep's peak (the projection), for no OS page faults in them (measured on a
         # 25 %-full 128³ tank: advection 0.12 s a substep kept, 0.18 s released after each substep);
-        # likewise the projection's work vectors (pressure.solve), which the solve leaves all zero
+        # likewise the projection's work vectors (pressure.solve), which the solve leaves all zero; two
+        # zero-kept buffers serve both BFECC and the solve (scratch.SHARED_ZEROS)
         self._scratch = Scratch()
         # the pressure (Pa) of the last two substeps and the last one's dt: the next solve's first
         # guess, extrapolated linearly in time (measured on the 64³ slosh: 7-8 iterations a solve

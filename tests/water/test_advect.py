@@ -235,7 +235,7 @@ def test_a_kept_scratch_changes_no_bit_and_hands_out_no_result():
     """The solver keeps its advection temporaries from substep to substep (scratch.Scratch): calls of
     several shapes, schemes, tiles, bands and an open top through one scratch give the bits of calls
     without one, and no result is a view of the scratch (the next call leaves it alone)."""
-    from bubblebatch.water.scratch import Scratch
+    from bubblebatch.water.scratch import SHARED_ZEROS, Scratch
 
     rng = np.random.default_rng(21)
     sc = Scratch()
@@ -262,7 +262,7 @@ def test_a_kept_scratch_changes_no_bit_and_hands_out_no_result():
     assert sc.nbytes > 0
     for got, want in kept:
         np.testing.assert_array_equal(got, want)
-    for name in ("bfecc_q_hat", "bfecc_q_tilde"):  # BFECC's intermediates: their zeros put back
+    for name in SHARED_ZEROS:  # BFECC's intermediates: their zeros put back
         assert not sc._flat[name].any()
 
 

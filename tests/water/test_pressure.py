@@ -340,8 +340,10 @@ def test_a_first_guess_keeps_the_stopping_test_and_saves_iterations():
 
 def test_a_kept_scratch_gives_the_same_bits_and_is_left_all_zero():
     # one scratch through projections of different water (a high tank, then a low one, whose rows miss
-    # cells the first wrote) and every method: the same bits as new vectors, and zeros left behind
-    from bubblebatch.water.scratch import Scratch
+    # cells the first wrote) and every method, with BFECC advections between them: the same bits as
+    # new vectors, and zeros left behind
+    from bubblebatch.water.advect import advect_scalar
+    from bubblebatch.water.scratch import SHARED_ZEROS, Scratch
 
     scratch = Scratch()
     rng = np.random.default_rng(11)
@@ -357,6 +359,11 @@ def test_a_kept_scratch_gives_the_same_bits_and_is_left_all_zero():
         assert outs[0][4] == outs[1][4] > 0
         assert all(np.array_equal(a, b) for a, b in zip(outs[0][:4], outs[1][:4]))
         names = set(scratch._flat)
-        assert {"pressure_b", "pressure_x0", "pressure_r", "pressure_z", "pressure_q", "pressure_p"} <= names
-        assert all(not buf.any() for buf in scratch._flat.values())
+        assert {"pressure_b", "pressure_x0", *SHARED_ZEROS, "pressure_q", "pressure_p"} <= names
+        zero_kept = [n for n in names if not n.startswith("bfecc_trace_")]  # BFECC's traces: empty views
+        assert all(not scratch._flat[n].any() for n in zero_kept)
+        # BFECC shares two of the buffers (scratch.SHARED_ZEROS) between the projections
+        got = advect_scalar(phi, u, v, w, (0.0, 0.0, 0.0), dx, 0.01, "bfecc", scratch=scratch)
+        np.testing.assert_array_equal(got, advect_scalar(phi, u, v, w, (0.0, 0.0, 0.0), dx, 0.01, "bfecc"))
+        assert all(not scratch._flat[n].any() for n in zero_kept)
     assert any(n.startswith("pressure_mg") for n in names)
