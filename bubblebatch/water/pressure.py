@@ -379,16 +379,21 @@ def _gs_band(red, black, diag, x, b, sweeps, black_first):
                 xf[c] = (bf[c] + (xf[c - si] + xf[c + si] + xf[c - sj] + xf[c + sj] + xf[c - 1] + xf[c + 1])) / df[c]
 
 
+@kernel
+def _first_red_row(dr, br, xr, parity):
+    """The first red half-sweep on the views of one row, whose first cell has (i + j + k) % 2 = parity."""
+    for q in range(dr.shape[0]):
+        d = dr[q]
+        xr[q] = br[q] / d if (d > 0.0 and ((parity + q) & 1) == 0) else 0.0
+
+
 @kernel(parallel="auto")
 def _first_red(rows, diag, x, b):
     # a red sweep from x = 0: red x_c = b_c / diag (its black neighbours are 0), black x_c = 0; this
     # replaces zeroing x and the first half-sweep of a V-cycle level
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        dr, br, xr = diag[i, j, k0:k1], b[i, j, k0:k1], x[i, j, k0:k1]
-        for q in range(k1 - k0):
-            d = dr[q]
-            xr[q] = br[q] / d if (d > 0.0 and ((i + j + k0 + q) & 1) == 0) else 0.0
+        _first_red_row(diag[i, j, k0:k1], b[i, j, k0:k1], x[i, j, k0:k1], (i + j + k0) & 1)
 
 
 @kernel
@@ -542,10 +547,7 @@ def _update_xr(rows, alpha, p, q, x, r, part, first_red, diag, z):
             xr[c] += alpha * pr[c]
             rr[c] = rr[c] - alpha * qr[c]
         if first_red:
-            dr, zr = diag[i, j, k0:k1], z[i, j, k0:k1]
-            for c in range(k1 - k0):
-                d = dr[c]
-                zr[c] = rr[c] / d if (d > 0.0 and ((i + j + k0 + c) & 1) == 0) else 0.0
+            _first_red_row(diag[i, j, k0:k1], rr, z[i, j, k0:k1], (i + j + k0) & 1)
         m = 0.0
         for c in range(k1 - k0):  # apart: a max does not vectorise (in the same order, the same bits anyway)
             m = max(m, abs(rr[c]))
@@ -836,7 +838,8 @@ class VCycle:
     ``bottom`` black-red sweeps. The mirrored sequence makes M symmetric.
 
     Its work vectors (every level's residual but the bottom's; a coarse level's x and b) are new zero
-    arrays, or with a ``scratch`` zero-kept views of it, which ``clear`` puts the zeros back into.
+    arrays, or with a ``scratch`` zero-kept views of it, whose zeros the caller puts back
+    (``work_vectors``).
     """
 
     def __init__(self, system: PoissonSystem, smoothing: int = 1, boundary: int = 4, bottom: int = 20,
@@ -854,12 +857,9 @@ class VCycle:
         self.x = [None] + [vec(lvl, "x") for lvl in range(1, n)]  # the fine level's x and b are z and r
         self.b = [None] + [vec(lvl, "b") for lvl in range(1, n)]
 
-    def clear(self) -> None:
-        """Zero the work vectors again (every kernel writes a level's vectors on its rows only)."""
-        for lev, vectors in zip(self.levels, zip(self.r, self.x, self.b)):
-            for q in vectors:
-                if q is not None:
-                    zero_rows(lev.rows, q, parallel=lev.par)
+    def work_vectors(self) -> list:
+        """(level, vector) for each work vector: every kernel writes a level's vectors on its rows only."""
+        return [(lev, q) for lev, vs in zip(self.levels, zip(self.r, self.x, self.b)) for q in vs if q is not None]
 
     @property
     def takes_first_red(self) -> bool:
@@ -929,24 +929,21 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
     if method not in METHODS:
         raise ValueError(f"unknown pressure method {method!r}; expected one of {METHODS}")
     t0 = time.perf_counter()
-    used: list = []  # the work vectors handed out so far, and the V-cycle
+    used: list = []  # (level, vector) for the work vectors handed out so far
     try:
         return _pcg(system, b, method, tolerance, max_iterations, smoothing, boundary, bottom, x0, scratch, used, t0)
     finally:
         if scratch is not None:
-            for v in used:
-                if isinstance(v, VCycle):
-                    v.clear()
-                else:
-                    system.clear(v)
+            for lev, q in used:
+                zero_rows(lev.rows, q, parallel=lev.par)
 
 
 def _pcg(system, b, method, tolerance, max_iterations, smoothing, boundary, bottom, x0, scratch, used, t0):
-    # solve's PCG; every work vector and the V-cycle go into ``used`` as they are made
+    # solve's PCG; every work vector, the V-cycle's too, goes into ``used`` as it is made
 
     def vector(name):
-        used.append(system.zeros(scratch, name))
-        return used[-1]
+        used.append((system.fine, system.zeros(scratch, name)))
+        return used[-1][1]
 
     f = system.fine
     rows, diag, par = f.rows, f.diag, f.par
@@ -973,7 +970,7 @@ def _pcg(system, b, method, tolerance, max_iterations, smoothing, boundary, bott
     pr = part[:nrows]
     precond = VCycle(system, smoothing, boundary, bottom, scratch) if method == "mgpcg" else None
     if precond is not None:
-        used.append(precond)
+        used.extend(precond.work_vectors())
     # the update of x and r also does the next V-cycle's first red half-sweep into z (r is read once)
     first_red = precond is not None and precond.takes_first_red
 
