@@ -378,11 +378,14 @@ class _Advector:
         limits = self.band.near + np.arange(passes) * self.band.reach
         return pass_rows(shape, masks, self.phi, kind, 1 if kind == CELL else 2, limits)
 
-    def advect(self, q, kind, scheme, out_scratch: str | None = None):
-        """The advected ``q``: a new array, or with ``out_scratch`` the scratch view of that name."""
+    def advect(self, q, kind, scheme, out_scratch: str | None = None, out=None):
+        """The advected ``q``: a new array, the scratch view named ``out_scratch``, or ``out``."""
         u, v, w = self.u, self.v, self.w
         sc = self.scratch
-        out = work.copy(sc, out_scratch, q)
+        if out is None:
+            out = work.copy(sc, out_scratch, q)
+        else:
+            work.copy_into(out, q)
         if scheme == "sl":
             (final,) = self._rows(q.shape, kind, 1)
             _sl_rows(q, u, v, w, kind, self.dt_dx, final, out)
@@ -468,9 +471,20 @@ def _reaches_top(tiles, cells, axis: int) -> bool:
     return bool(np.take(wide, [nt[axis] - 1], axis=axis).any())
 
 
+def _check_out(out, shape, *inputs):
+    """``out``, if given: a C-contiguous float64 array of ``shape`` that shares no memory with the inputs."""
+    if out is None:
+        return None
+    if out.shape != tuple(shape) or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
+        raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {tuple(shape)}")
+    if any(np.may_share_memory(out, a) for a in inputs):
+        raise ValueError("out must not share memory with the fields that advection reads")
+    return out
+
+
 def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,
                   band: Band | None = None, air_above: int | None = None,
-                  scratch: work.Scratch | None = None) -> np.ndarray:
+                  scratch: work.Scratch | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """Advect the cell-centred scalar ``q`` (nx, ny, nz) over ``dt`` seconds through the MAC velocity.
 
     ``scheme`` is "sl" (semi-Lagrangian, RK2 trace) or "bfecc" (with the min/max limiter). ``tiles`` is
@@ -489,20 +503,31 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
     ``scratch`` (scratch.Scratch): where the temporaries live, kept from call to call by a caller
     that advects every substep (the open top's grown copies are released before returning); the
     result is the same with or without one.
+
+    ``out``: the array to write the result into instead of a new one (a C-contiguous float64 array
+    of q's shape, sharing no memory with q, the velocity or the band; its contents do not matter). A
+    caller that replaces its field every substep can hand back the one it replaced before, whose
+    pages are mapped already: a new grid-sized array costs its page faults (the first copy into a new
+    17 MB face component of a 128³ grid took 3.7 ms here, into one already mapped 1.4 ms).
     """
     _check_scheme(scheme)
     u, v, w, cells = _check_mac(u, v, w)
     q = np.ascontiguousarray(q, dtype=np.float64)
     if q.shape != cells:
         raise ValueError(f"scalar has shape {q.shape}, the MAC grid has {cells} cells")
+    out = _check_out(out, cells, q, u, v, w, *(() if band is None else (band.phi,)))
     if air_above is None or not _reaches_top(tiles, cells, int(air_above)):
-        return _Advector(u, v, w, dx, dt, cells, tiles, band, scratch).advect(q, CELL, scheme)
+        return _Advector(u, v, w, dx, dt, cells, tiles, band, scratch).advect(q, CELL, scheme, out=out)
     a = int(air_above)
     q2, u2, v2, w2, tiles2, band2 = _with_air_above(q, u, v, w, float(dx), tiles, band, a, scratch)
-    out = _Advector(u2, v2, w2, dx, dt, q2.shape, tiles2, band2, scratch).advect(q2, CELL, scheme, AIR_SCRATCH + "out")
+    grown = _Advector(u2, v2, w2, dx, dt, q2.shape, tiles2, band2, scratch).advect(q2, CELL, scheme, AIR_SCRATCH + "out")
     keep = [slice(None)] * 3
     keep[a] = slice(0, q.shape[a])
-    result = out[tuple(keep)].copy()  # C order, and never a view of the scratch
+    if out is None:
+        result = grown[tuple(keep)].copy()  # C order, and never a view of the scratch
+    else:
+        np.copyto(out, grown[tuple(keep)])
+        result = out
     if scratch is not None:
         # the grown copies serve this call alone: kept, they would add 41 B/cell to a substep's peak
         # (the projection's) and save 0.012 s of page faults a substep in a 25 %-full 128³ tank
@@ -511,14 +536,20 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
 
 
 def advect_velocity(u, v, w, origin, dx: float, dt: float, scheme: str = "sl", tiles=None,
-                    band: Band | None = None, scratch: work.Scratch | None = None):
+                    band: Band | None = None, scratch: work.Scratch | None = None, out=(None, None, None)):
     """Self-advect the MAC velocity (u, v, w) over ``dt``: every face component is traced back through
     the old velocity and sampled from its own old component. Returns new arrays (u2, v2, w2).
 
     ``tiles`` as for ``advect_scalar``; with a ``band`` only the faces with band.phi < band.near on a
     side are advected (the water and the air within band.near of it), the others keep their values.
-    ``scratch`` as for ``advect_scalar``."""
+    ``scratch`` as for ``advect_scalar``; ``out`` three arrays (or Nones) to write the components into
+    instead of new ones, as ``advect_scalar``'s ``out``."""
     _check_scheme(scheme)
     u, v, w, cells = _check_mac(u, v, w)
+    reads = (u, v, w) + (() if band is None else (band.phi,))
+    outs = [_check_out(o, q.shape, *reads) for o, q in zip(out, (u, v, w))]
+    given = [o for o in outs if o is not None]
+    if any(np.may_share_memory(a, b) for n, a in enumerate(given) for b in given[n + 1 :]):
+        raise ValueError("the three out arrays must not share memory")
     adv = _Advector(u, v, w, dx, dt, cells, tiles, band, scratch)
-    return adv.advect(u, U_FACE, scheme), adv.advect(v, V_FACE, scheme), adv.advect(w, W_FACE, scheme)
+    return tuple(adv.advect(q, kind, scheme, out=o) for q, kind, o in zip((u, v, w), (U_FACE, V_FACE, W_FACE), outs))

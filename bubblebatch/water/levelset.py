@@ -419,7 +419,8 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
 
 
 def redistance(
-    phi: np.ndarray, dx: float, width: float | None = None, max_rounds: int = 6, keep_tol: float = KEEP_TOL
+    phi: np.ndarray, dx: float, width: float | None = None, max_rounds: int = 6, keep_tol: float = KEEP_TOL,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Signed distance (m) with the zero crossing of ``phi`` (nx, ny, nz).
 
@@ -429,20 +430,35 @@ def redistance(
     cells where |∇φ| is within ``keep_tol`` of 1, or within the curvature's allowance (KEEP_CURV), keep
     their values (``keep_tol`` 0 rescales them all). A grid without a zero crossing is returned as
     ±``width`` (±inf without a width) with φ's sign.
+
+    ``out``: the C-contiguous float64 array of φ's shape to write the result into instead of a new
+    one; it may be ``phi`` itself (redistancing in place), which saves a caller that no longer needs
+    the old φ a new grid and its page faults. The bits are the same.
     """
     phi = np.ascontiguousarray(phi, dtype=np.float64)
     if phi.ndim != 3:
         raise ValueError(f"phi must be 3D, got shape {phi.shape}")
     h = float(dx)
     cap = np.inf if width is None else float(width) / h
-    out = np.empty_like(phi)
+    if out is None:
+        out = np.empty_like(phi)
+    elif out.shape != phi.shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
+        raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {phi.shape}")
+    in_place = out is phi
+    if not in_place and np.may_share_memory(out, phi):
+        raise ValueError("out must be phi itself or share no memory with it")
     if cap == np.inf:
-        _redistance_block(phi, h, cap, max_rounds, float(keep_tol), out)
+        _redistance_block(phi.copy() if in_place else phi, h, cap, max_rounds, float(keep_tol), out)
         return out
-    _signed_value(phi, cap * h, out)
     box = crossing_box(phi, int(np.ceil(cap)) + 2)
+    block = None
     if box is not None:
-        _redistance_block(np.ascontiguousarray(phi[box]), h, cap, max_rounds, float(keep_tol), out[box])
+        block = phi[box]
+        # the block is read after out's far field is written: a copy when that would overwrite it
+        block = block.copy() if in_place else np.ascontiguousarray(block)
+    _signed_value(phi, cap * h, out)  # elementwise, so in place too
+    if block is not None:
+        _redistance_block(block, h, cap, max_rounds, float(keep_tol), out[box])
     return out
 
 

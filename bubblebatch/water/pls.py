@@ -417,8 +417,9 @@ class ParticleLevelSet:
 
         With ``reinitialize=False`` only the first correction is done (the caller redistances).
         Returns the new φ; the solver should not redistance it again. ``overwrite=True`` lets the
-        corrections write into ``phi`` (a float64 C-contiguous φ that the caller no longer needs, such
-        as the one advection just returned), which saves copying the grid; the bits are the same.
+        corrections and the redistance write into ``phi`` (a float64 C-contiguous φ that the caller no
+        longer needs, such as the one advection just returned), which saves copying the grid; the bits
+        are the same.
         """
         phi = self._check_phi(phi)
         idx = self.escaped(phi)
@@ -426,8 +427,8 @@ class ParticleLevelSet:
         if not reinitialize:
             return phi
         width = self.params.redistance_width * self.dx or None
-        phi = redistance(phi, self.dx, width=width)
-        phi = self._fold_in(phi, self.escaped(phi))  # redistance's result is a new array
+        phi = redistance(phi, self.dx, width=width, out=phi)  # in place: phi is ours or the caller's to overwrite
+        phi = self._fold_in(phi, self.escaped(phi))
         # no particle escaped the second time: φ is unchanged, and so is φ at the particles
         self.adjust_radii(phi, self._phi_p if self.last_escaped == 0 else None)
         return phi

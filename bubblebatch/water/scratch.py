@@ -12,6 +12,7 @@ may be one (a view is overwritten by the next request of that name).
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 from numba import prange
@@ -80,6 +81,36 @@ class Scratch:
     @property
     def nbytes(self) -> int:
         return sum(b.nbytes for b in self._flat.values())
+
+
+class Recycled:
+    """The state arrays a substep replaced, kept for the next substep to write its new state into.
+
+    A substep makes new u, v, w and φ and drops the old ones; new arrays of the grid's size cost the
+    page faults of first touch on every substep. Kept here instead, the replaced arrays are handed
+    back as the next substep's outputs, whose contents do not matter (every output is written whole
+    before it is read), so the bits are the same. An array is handed back only while nothing else
+    holds it (no reference and no view outside this pool): a caller that kept the old ``u`` of the
+    water solver gets it unchanged, and the substep then makes a new one.
+    """
+
+    def __init__(self):
+        self._kept: dict[str, np.ndarray] = {}
+
+    def keep(self, name: str, a: np.ndarray) -> None:
+        self._kept[name] = a
+
+    def take(self, name: str, shape) -> np.ndarray | None:
+        """The kept array ``name`` if it has ``shape`` and nobody else holds it (it leaves the pool), else None."""
+        a = self._kept.pop(name, None)
+        # two references: `a` and getrefcount's argument (a view elsewhere holds one more, on its base)
+        if a is None or a.shape != tuple(shape) or sys.getrefcount(a) > 2:
+            return None
+        return a
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in self._kept.values())
 
 
 def empty(scratch: Scratch | None, name: str, shape) -> np.ndarray:

@@ -40,7 +40,7 @@ from numba import prange
 from bubblebatch.jit import kernel
 
 from . import advect, levelset, pls, pressure, sampling
-from .scratch import Scratch
+from .scratch import Recycled, Scratch
 from .extrapolate import DIV_FREE_BAND, extrapolate_velocity, layers_for
 from .grid import (
     MACGrid, active_tiles, cell_velocity, cfl_dt, fill_tiles, grid_shape, max_water_speed,
@@ -189,6 +189,10 @@ class WaterSolver:
         # likewise the projection's work vectors (pressure.solve), which the solve leaves all zero; two
         # zero-kept buffers serve both BFECC and the solve (scratch.SHARED_ZEROS)
         self._scratch = Scratch()
+        # the u, v, w and φ that the last substep replaced, for the next to write into (scratch.Recycled):
+        # 32 B/cell kept between substeps, none more at the peak, where the old and the new state live
+        # side by side as before
+        self._recycled = Recycled()
         # the pressure (Pa) of the last two substeps and the last one's dt: the next solve's first
         # guess, extrapolated linearly in time (measured on the 64³ slosh: 7-8 iterations a solve
         # against 9 from the last pressure alone)
@@ -247,7 +251,7 @@ class WaterSolver:
     @property
     def scratch_bytes(self) -> int:
         """Bytes of the work arrays kept from substep to substep (not state: a checkpoint lacks them)."""
-        return self._scratch.nbytes
+        return self._scratch.nbytes + self._recycled.nbytes
 
     def water_volume(self) -> float:
         """m³ of water (smeared Heaviside of φ, levelset.water_volume)."""
@@ -329,10 +333,13 @@ class WaterSolver:
         clock["extrapolate"] = t1 - t0
         # 2. advection of the velocity and φ through the extrapolated velocity
         band_u, band_phi = self._advection_bands(dt)
+        spare = self._recycled
         un, vn, wn = advect.advect_velocity(u, v, w, o, h, dt, s.advection, tiles=active, band=band_u,
-                                            scratch=self._scratch)
+                                            scratch=self._scratch,
+                                            out=[spare.take(name, q.shape) for name, q in zip("uvw", (u, v, w))])
         phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi,
-                                   air_above=s.up_axis if s.open_top else None, scratch=self._scratch)
+                                   air_above=s.up_axis if s.open_top else None, scratch=self._scratch,
+                                   out=spare.take("phi", shape))
         t2 = time.perf_counter()
         clock["advect"] = t2 - t1
         # 3. the surface: particle correction and periodic redistancing
@@ -344,7 +351,7 @@ class WaterSolver:
             escaped = self.pls.last_escaped
             self.pls.reseed(phi)
         elif redist:
-            phi = levelset.redistance(phi, h, width=s.redistance_band * h or None)
+            phi = levelset.redistance(phi, h, width=s.redistance_band * h or None, out=phi)  # advection's new array
         t3 = time.perf_counter()
         clock["surface"] = t3 - t2
         # 4.-5. gravity on the new water's faces, and the projection
@@ -355,6 +362,8 @@ class WaterSolver:
             method=s.pressure_method, gravity=s.gravity, guess=guess, guess_prev=prev, guess_ratio=ratio,
             scratch=self._scratch,
         )  # fmt: skip
+        for name, old in zip(("u", "v", "w", "phi"), (u, v, w, self._phi)):
+            spare.keep(name, old)
         self.grid.u, self.grid.v, self.grid.w = un, vn, wn
         if s.pressure_warm_start:
             self._pressure_prev, self._pressure, self._pressure_dt = self._pressure, result.pressure, dt

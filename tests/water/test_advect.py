@@ -231,6 +231,31 @@ def test_band_limited_advection_equals_whole_grid_inside_the_band(scheme):
         np.testing.assert_array_equal(p[~faces], q[~faces])
 
 
+@pytest.mark.parametrize("scheme", ["sl", "bfecc"])
+def test_advecting_into_out_gives_the_same_bits_and_refuses_an_alias(scheme):
+    rng = np.random.default_rng(8)
+    shape = (12, 10, 9)
+    u, v, w = random_mac(rng, shape, scale=0.5)
+    phi = sphere_sdf(shape, np.zeros(3), 0.05, (0.3, 0.25, 0.2), 0.15)
+    band = Band(phi, 0.15, 0.1)
+    for kw in ({}, {"band": band}, {"air_above": 1}):
+        buf = np.full(shape, np.nan)
+        got = advect_scalar(phi, u, v, w, ORIGIN, 0.05, 0.03, scheme, out=buf, **kw)
+        assert got is buf
+        np.testing.assert_array_equal(got, advect_scalar(phi, u, v, w, ORIGIN, 0.05, 0.03, scheme, **kw))
+    outs = [np.full(q.shape, np.nan) for q in (u, v, w)]
+    got = advect_velocity(u, v, w, ORIGIN, 0.05, 0.03, scheme, band=band, out=outs)
+    for g, o, f in zip(got, outs, advect_velocity(u, v, w, ORIGIN, 0.05, 0.03, scheme, band=band)):
+        assert g is o
+        np.testing.assert_array_equal(g, f)
+    with pytest.raises(ValueError, match="share memory"):
+        advect_scalar(phi, u, v, w, ORIGIN, 0.05, 0.03, scheme, out=phi)
+    with pytest.raises(ValueError, match="share memory"):
+        advect_velocity(u, v, w, ORIGIN, 0.05, 0.03, scheme, out=[None, v, None])
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        advect_scalar(phi, u, v, w, ORIGIN, 0.05, 0.03, scheme, out=np.empty((12, 10, 8)))
+
+
 def test_a_kept_scratch_changes_no_bit_and_hands_out_no_result():
     """The solver keeps its advection temporaries from substep to substep (scratch.Scratch): calls of
     several shapes, schemes, tiles, bands and an open top through one scratch give the bits of calls

@@ -157,6 +157,25 @@ def test_narrow_band_equals_whole_grid_inside_the_band():
     np.testing.assert_allclose(band, np.clip(full, -4 * DX, 4 * DX), rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("width", [None, 4 * DX])
+def test_redistancing_into_out_or_in_place_gives_the_same_bits(width):
+    phi = 1.7 * sphere_sdf((N, N, N), O, DX, (0.3, 0.3, 0.3), 0.15)
+    want = redistance(phi, DX, width=width)
+    buf = np.full_like(phi, np.nan)
+    assert redistance(phi, DX, width=width, out=buf) is buf
+    np.testing.assert_array_equal(buf, want)
+    same = phi.copy()
+    assert redistance(same, DX, width=width, out=same) is same
+    np.testing.assert_array_equal(same, want)
+    flat = np.empty(phi.size + 1)
+    shifted = flat[:-1].reshape(phi.shape), flat[1:].reshape(phi.shape)  # one cell apart in memory
+    shifted[0][...] = phi
+    with pytest.raises(ValueError, match="share no memory"):
+        redistance(shifted[0], DX, width=width, out=shifted[1])
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        redistance(phi, DX, width=width, out=np.empty(phi.shape, np.float32))
+
+
 def test_no_interface_gives_the_capped_sign():
     phi = np.full((5, 6, 7), -0.3)
     np.testing.assert_array_equal(redistance(phi, 0.1, width=0.25), np.full(phi.shape, -0.25))

@@ -169,6 +169,39 @@ def test_to_arrays_and_from_arrays_continue_bit_for_bit():
     assert resumed.max_dt() == straight.max_dt()
 
 
+@pytest.mark.parametrize("surface", ["pls", "levelset"])
+def test_the_replaced_state_is_written_over_only_when_nobody_holds_it(surface, monkeypatch):
+    """The substep writes its new u, v, w and φ into the arrays the substep before replaced
+    (scratch.Recycled): the same bits as new arrays, and an array a caller kept (or a view of it)
+    never comes back as a new state. (The velocity a caller keeps is still extended into the air in
+    place at the start of the next substep, as it always was.)"""
+    from bubblebatch.water import scratch
+
+    taken = []
+    take = scratch.Recycled.take
+    def counted(self, name, shape):
+        a = take(self, name, shape)
+        taken.append(a is not None)  # not `a`: a reference here would keep it from coming back
+        return a
+
+    monkeypatch.setattr(scratch.Recycled, "take", counted)
+    s = tank_settings(16, surface=surface, seed=3)
+    free, held = WaterSolver(s, sloshing_phi(s)), WaterSolver(s, sloshing_phi(s))
+    kept = [held.u, held.v, held.w]  # every state array of `held`, so that none comes back to it
+    phis = [(held.phi, held.phi.copy())]  # φ as views
+    for step in range(6):
+        for ws in (free, held):
+            ws.step(ws.max_dt())
+        assert not any(a is b for a in (held.u, held.v, held.w) for b in kept)
+        kept += [held.u, held.v, held.w]
+        phis.append((held.phi, held.phi.copy()))
+    _state_equal(free.to_arrays(), held.to_arrays())
+    for view, copy in phis:
+        np.testing.assert_array_equal(view, copy)
+    assert taken.count(True) == 4 * 5  # free: every substep but the first
+    assert taken.count(False) == 4 * 6 + 4  # held: never; free: its first substep
+
+
 def test_from_arrays_rejects_a_state_of_another_grid():
     s = tank_settings(8, surface="levelset")
     d = WaterSolver.from_shapes(s, fill_level=0.1).to_arrays()
