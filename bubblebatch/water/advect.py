@@ -281,10 +281,80 @@ def _fill_runs(levels, npass, tile_masks, nt, offsets, rows):
             _close_runs(rows, r, start, i, j, nz, prev, npass)
 
 
-def pass_rows(shape, tile_masks, phi, kind: int, sel: int, limits) -> list[np.ndarray]:
+@kernel
+def _row_extents(rows, lo, hi):
+    """lo[i, j], hi[i, j]: the first and last k of the rows (i, j, k0, k1) in column (i, j); lo and hi
+    come in as (nz, -1), the extent of no row."""
+    for r in range(rows.shape[0]):
+        i, j = rows[r, 0], rows[r, 1]
+        lo[i, j] = min(lo[i, j], rows[r, 2])
+        hi[i, j] = max(hi[i, j], rows[r, 3] - 1)
+
+
+@kernel(parallel=True)
+def _spread_extents(lo, hi, r, lo2, hi2):
+    """lo, hi: the min of lo and the max of hi over the columns within r (Chebyshev) in (i, j), one
+    axis at a time through lo2 and hi2."""
+    nx, ny = lo.shape
+    for i in prange(nx):
+        for j in range(ny):
+            a, b = lo[i, j], hi[i, j]
+            for jj in range(max(j - r, 0), min(j + r + 1, ny)):
+                a = min(a, lo[i, jj])
+                b = max(b, hi[i, jj])
+            lo2[i, j], hi2[i, j] = a, b
+    for i in prange(nx):
+        for j in range(ny):
+            a, b = lo2[i, j], hi2[i, j]
+            for ii in range(max(i - r, 0), min(i + r + 1, nx)):
+                a = min(a, lo2[ii, j])
+                b = max(b, hi2[ii, j])
+            lo[i, j], hi[i, j] = a, b
+
+
+@kernel
+def _clip_rows(rows, lo, hi, r, out):
+    """out[:n]: each row (i, j, k0, k1) cut to [lo - r, hi + r] of its column, in order, empty ones
+    dropped; returns n."""
+    n = 0
+    for q in range(rows.shape[0]):
+        i, j = rows[q, 0], rows[q, 1]
+        k0 = max(rows[q, 2], lo[i, j] - r)
+        k1 = min(rows[q, 3], hi[i, j] + r + 1)
+        if k0 < k1:
+            out[n, 0], out[n, 1], out[n, 2], out[n, 3] = i, j, k0, k1
+            n += 1
+    return n
+
+
+def _within_reach(passes: list[np.ndarray], shape, r: int) -> list[np.ndarray]:
+    """The rows of each pass p >= 1 cut to the samples within r along every axis of a sample of pass
+    p - 1 (itself cut first): per column, the k interval of pass p - 1's rows in the columns within
+    r in (i, j), grown by r. A bounding interval, so the cut keeps every such sample (and perhaps a
+    few more); each pass still holds the one before."""
+    out = [passes[0]]
+    lo, hi = np.empty((2, shape[0], shape[1]), np.int64)
+    lo2, hi2 = np.empty_like(lo), np.empty_like(hi)
+    for rows in passes[1:]:
+        lo.fill(shape[2])
+        hi.fill(-1)
+        _row_extents(out[-1], lo, hi)
+        _spread_extents(lo, hi, np.int64(r), lo2, hi2)
+        cut = np.empty_like(rows)
+        out.append(cut[: _clip_rows(rows, lo, hi, np.int64(r), cut)])
+    return out
+
+
+def pass_rows(shape, tile_masks, phi, kind: int, sel: int, limits, reach_cells: int = -1) -> list[np.ndarray]:
     """For each pass p: (n_p, 4) int64 rows (i, j, k0, k1), in C order, of the samples of a grid of
     ``shape`` and ``kind`` in the tiles of ``tile_masks[p]`` and the band ``needed(..., limits[p])``.
-    Each pass must contain the previous one (growing masks and limits)."""
+    Each pass must contain the previous one (growing masks and limits).
+
+    With ``reach_cells`` r >= 0 the rows of each pass p >= 1 are cut to the samples within r of pass
+    p - 1 along every axis (``_within_reach``): those that pass p - 1's traces and stencils can read,
+    when none reaches further than r. This matters where φ is capped (redistanced in a narrow band):
+    once a pass's limit is past the cap, every capped cell of its tiles passes the band's test. In a
+    25 %-full 128³ tank at rest, BFECC's last pass then held 0.44 of the faces, and 0.30 once cut."""
     shape = np.array(shape, np.int64)
     masks = np.ascontiguousarray(tile_masks, np.bool_)
     nt = np.array(masks.shape[1:], np.int64)
@@ -297,7 +367,8 @@ def pass_rows(shape, tile_masks, phi, kind: int, sel: int, limits) -> list[np.nd
     np.cumsum(counts[:, :-1], axis=1, out=offsets[:, 1:])
     rows = np.empty((npass, int(counts.sum(axis=1).max(initial=0)), 4), np.int64)
     _fill_runs(levels, np.int64(npass), masks, nt, offsets, rows)
-    return [rows[p, : counts[p].sum()] for p in range(npass)]
+    passes = [rows[p, : counts[p].sum()] for p in range(npass)]
+    return _within_reach(passes, shape, int(reach_cells)) if reach_cells >= 0 and npass > 1 else passes
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -341,9 +412,10 @@ class Band:
     For a cell-centred scalar: the cells with |φ| < ``near``; for the MAC velocity: the faces with
     φ < ``near`` on one of their two cells (the water and the air within ``near`` of it). ``reach`` (m)
     bounds how far one trace and its trilinear stencil reach (|u|max dt + 2 dx): BFECC's intermediate
-    fields are computed out to ``near + reach`` and ``near + 2 reach``, so that inside the band the
-    result is the whole-grid result whenever φ is a distance (or underestimates it). Samples outside
-    keep their old values.
+    fields are computed out to ``near + reach`` and ``near + 2 reach``, and within floor(reach / dx)
+    samples of the pass they serve (``pass_rows``), so that inside the band the result is the
+    whole-grid result whenever φ is a distance (or underestimates it). Samples outside keep their old
+    values.
     """
 
     phi: np.ndarray
@@ -357,6 +429,7 @@ class _Advector:
     def __init__(self, u, v, w, dx, dt, cell_shape, tiles, band, scratch=None):
         self.u, self.v, self.w = u, v, w
         self.scratch = scratch
+        self.dx = float(dx)
         self.dt_dx = float(dt) / float(dx)
         self.nt = np.array(tile_shape(cell_shape), dtype=np.int64)
         self.tiles = None if tiles is None else _dilated(tiles, self.nt, 0)
@@ -376,7 +449,9 @@ class _Advector:
         if self.band is None:
             return pass_rows(shape, masks, self.phi, kind, 0, np.zeros(passes))
         limits = self.band.near + np.arange(passes) * self.band.reach
-        return pass_rows(shape, masks, self.phi, kind, 1 if kind == CELL else 2, limits)
+        # a trace and its stencil reach at most band.reach: floor(reach / dx) samples along an axis
+        reach_cells = int(self.band.reach / self.dx + 1e-9) if self.band.reach > 0.0 else -1
+        return pass_rows(shape, masks, self.phi, kind, 1 if kind == CELL else 2, limits, reach_cells)
 
     def advect(self, q, kind, scheme, out_scratch: str | None = None, out=None):
         """The advected ``q``: a new array, the scratch view named ``out_scratch``, or ``out``."""

@@ -231,6 +231,53 @@ def test_band_limited_advection_equals_whole_grid_inside_the_band(scheme):
         np.testing.assert_array_equal(p[~faces], q[~faces])
 
 
+def test_a_capped_band_cuts_bfeccs_outer_passes_to_the_reach_of_the_pass_before():
+    """Where φ is capped (redistanced in a narrow band), every capped cell passes the band test of a
+    pass whose limit is past the cap. Cut to the samples within reach of the pass before, the outer
+    passes hold fewer samples, still every one within reach, and the band keeps the whole-grid result."""
+    from bubblebatch.water.advect import U_FACE, pass_rows
+    from scipy import ndimage
+
+    n, dx = 28, 1.0 / 28
+    cap = 4.0 * dx
+    phi = np.clip(sphere_sdf((n, n, n), np.zeros(3), dx, (0.45, 0.5, 0.52), 0.27), -cap, cap)
+    rng = np.random.default_rng(5)
+    u, v, w = random_mac(rng, (n, n, n), scale=0.3)
+    dt = 0.8 * dx / 3.0
+    reach = 3.0 * 0.3 * dt + 2.0 * dx  # 2.24 dx: the last two passes' limits are past the cap
+    r = 2
+    masks = np.ones((3,) + tile_shape((n, n, n)), bool)
+    limits = reach * np.arange(1, 4)
+    plain = pass_rows(u.shape, masks, phi, U_FACE, 2, limits)
+    cut = pass_rows(u.shape, masks, phi, U_FACE, 2, limits, reach_cells=r)
+
+    def samples(rows):
+        m = np.zeros(u.shape, bool)
+        for i, j, k0, k1 in rows:
+            m[i, j, k0:k1] = True
+        return m
+
+    plain, cut = [samples(x) for x in plain], [samples(x) for x in cut]
+    np.testing.assert_array_equal(cut[0], plain[0])
+    for p in (1, 2):
+        within = ndimage.maximum_filter(cut[p - 1], size=2 * r + 1, mode="constant")
+        assert not (within & plain[p] & ~cut[p]).any()  # nothing within reach is cut
+        assert not (cut[p] & ~plain[p]).any() and not (cut[p - 1] & ~cut[p]).any()
+    assert cut[2].sum() < 0.8 * plain[2].sum()
+    fu, fv, fw = advect_velocity(u, v, w, ORIGIN, dx, dt, "bfecc")
+    pu, pv, pw = advect_velocity(u, v, w, ORIGIN, dx, dt, "bfecc", band=Band(phi, reach, reach))
+    for axis, (f, q) in enumerate([(fu, pu), (fv, pv), (fw, pw)]):
+        lo = np.full(q.shape, np.inf)
+        hi = np.full(q.shape, np.inf)
+        sl = [slice(None)] * 3
+        sl[axis] = slice(1, None)
+        lo[tuple(sl)] = phi
+        sl[axis] = slice(0, -1)
+        hi[tuple(sl)] = phi
+        faces = np.minimum(lo, hi) < reach
+        np.testing.assert_array_equal(q[faces], f[faces])
+
+
 @pytest.mark.parametrize("scheme", ["sl", "bfecc"])
 def test_advecting_into_out_gives_the_same_bits_and_refuses_an_alias(scheme):
     rng = np.random.default_rng(8)
