@@ -292,24 +292,24 @@ def _row_extents(rows, lo, hi):
 
 
 @kernel(parallel=True)
-def _spread_extents(lo, hi, r, lo2, hi2):
-    """lo, hi: the min of lo and the max of hi over the columns within r (Chebyshev) in (i, j), one
-    axis at a time through lo2 and hi2."""
+def _spread_along(lo, hi, r, axis, lo2, hi2):
+    """lo2, hi2: the min of lo and the max of hi over the columns within r along ``axis`` (0 or 1)."""
     nx, ny = lo.shape
     for i in prange(nx):
         for j in range(ny):
             a, b = lo[i, j], hi[i, j]
-            for jj in range(max(j - r, 0), min(j + r + 1, ny)):
-                a = min(a, lo[i, jj])
-                b = max(b, hi[i, jj])
+            m, n = (i, nx) if axis == 0 else (j, ny)
+            for t in range(max(m - r, 0), min(m + r + 1, n)):
+                a = min(a, lo[t, j] if axis == 0 else lo[i, t])
+                b = max(b, hi[t, j] if axis == 0 else hi[i, t])
             lo2[i, j], hi2[i, j] = a, b
-    for i in prange(nx):
-        for j in range(ny):
-            a, b = lo2[i, j], hi2[i, j]
-            for ii in range(max(i - r, 0), min(i + r + 1, nx)):
-                a = min(a, lo2[ii, j])
-                b = max(b, hi2[ii, j])
-            lo[i, j], hi[i, j] = a, b
+
+
+def _spread_extents(lo, hi, r, lo2, hi2):
+    """lo, hi: the min of lo and the max of hi over the columns within r (Chebyshev) in (i, j), one
+    axis at a time through lo2 and hi2."""
+    _spread_along(lo, hi, r, np.int64(1), lo2, hi2)
+    _spread_along(lo2, hi2, r, np.int64(0), lo, hi)
 
 
 @kernel

@@ -199,6 +199,20 @@ def test_unknown_scheme_and_bad_shapes_are_rejected():
         advect_scalar(np.zeros((3, 3, 3)), u, v, w, ORIGIN, 0.1, 0.1, "sl", tiles=np.ones((2, 1, 1), bool))
 
 
+def faces_within(phi, axis, limit):
+    """The faces of the component along ``axis`` with φ < limit on one of their two cells."""
+    shape = list(phi.shape)
+    shape[axis] += 1
+    lo = np.full(shape, np.inf)
+    hi = np.full(shape, np.inf)
+    sl = [slice(None)] * 3
+    sl[axis] = slice(1, None)
+    lo[tuple(sl)] = phi
+    sl[axis] = slice(0, -1)
+    hi[tuple(sl)] = phi
+    return np.minimum(lo, hi) < limit
+
+
 @pytest.mark.parametrize("scheme", ["sl", "bfecc"])
 def test_band_limited_advection_equals_whole_grid_inside_the_band(scheme):
     """With φ a distance, the band's samples get the whole-grid result and the others keep their values:
@@ -219,14 +233,7 @@ def test_band_limited_advection_equals_whole_grid_inside_the_band(scheme):
     fu, fv, fw = advect_velocity(u, v, w, ORIGIN, dx, dt, scheme)
     pu, pv, pw = advect_velocity(u, v, w, ORIGIN, dx, dt, scheme, band=Band(phi, reach, reach))
     for axis, (f, p, q) in enumerate([(fu, pu, u), (fv, pv, v), (fw, pw, w)]):
-        lo = np.full(q.shape, np.inf)
-        hi = np.full(q.shape, np.inf)
-        sl = [slice(None)] * 3
-        sl[axis] = slice(1, None)
-        lo[tuple(sl)] = phi
-        sl[axis] = slice(0, -1)
-        hi[tuple(sl)] = phi
-        faces = np.minimum(lo, hi) < reach
+        faces = faces_within(phi, axis, reach)
         np.testing.assert_array_equal(p[faces], f[faces])
         np.testing.assert_array_equal(p[~faces], q[~faces])
 
@@ -267,14 +274,7 @@ def test_a_capped_band_cuts_bfeccs_outer_passes_to_the_reach_of_the_pass_before(
     fu, fv, fw = advect_velocity(u, v, w, ORIGIN, dx, dt, "bfecc")
     pu, pv, pw = advect_velocity(u, v, w, ORIGIN, dx, dt, "bfecc", band=Band(phi, reach, reach))
     for axis, (f, q) in enumerate([(fu, pu), (fv, pv), (fw, pw)]):
-        lo = np.full(q.shape, np.inf)
-        hi = np.full(q.shape, np.inf)
-        sl = [slice(None)] * 3
-        sl[axis] = slice(1, None)
-        lo[tuple(sl)] = phi
-        sl[axis] = slice(0, -1)
-        hi[tuple(sl)] = phi
-        faces = np.minimum(lo, hi) < reach
+        faces = faces_within(phi, axis, reach)
         np.testing.assert_array_equal(q[faces], f[faces])
 
 
