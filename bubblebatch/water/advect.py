@@ -550,8 +550,7 @@ def _check_out(out, shape, *inputs):
     """``out``, if given: a C-contiguous float64 array of ``shape`` that shares no memory with the inputs."""
     if out is None:
         return None
-    if out.shape != tuple(shape) or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
-        raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {tuple(shape)}")
+    work.check_out(out, shape)
     if any(np.may_share_memory(out, a) for a in inputs):
         raise ValueError("out must not share memory with the fields that advection reads")
     return out

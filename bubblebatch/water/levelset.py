@@ -48,6 +48,7 @@ from numba import prange
 from bubblebatch.jit import kernel
 
 from .grid import crossing_box, dilate_cells, mask_rows
+from .scratch import check_out
 from .sampling import trilerp
 
 try:  # Debian's python3-openvdb; optional
@@ -442,8 +443,8 @@ def redistance(
     cap = np.inf if width is None else float(width) / h
     if out is None:
         out = np.empty_like(phi)
-    elif out.shape != phi.shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
-        raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {phi.shape}")
+    else:
+        check_out(out, phi.shape)
     in_place = out is phi
     if not in_place and np.may_share_memory(out, phi):
         raise ValueError("out must be phi itself or share no memory with it")

@@ -113,6 +113,15 @@ class Recycled:
         return sum(a.nbytes for a in self._kept.values())
 
 
+def check_out(out: np.ndarray, shape) -> np.ndarray:
+    """``out``, checked to be an array a kernel can write a result of ``shape`` into: writeable,
+    C-contiguous float64 of that shape (ValueError otherwise)."""
+    shape = tuple(int(n) for n in shape)
+    if out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
+        raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {shape}")
+    return out
+
+
 def empty(scratch: Scratch | None, name: str, shape) -> np.ndarray:
     """``scratch.empty(name, shape)``, or a fresh array without a scratch."""
     return np.empty(shape) if scratch is None else scratch.empty(name, shape)
