@@ -166,6 +166,21 @@ def test_extrapolation_matches_a_numpy_breadth_first_reference():
         np.testing.assert_allclose(got, ref, rtol=1e-14, atol=1e-14)
 
 
+@pytest.mark.parametrize("open_top", [True, False])
+def test_tiles_of_water_only_are_marked_without_reading_phi_as_the_reference_does(open_top):
+    """Deep water and a full tank: the tiles whose cells are all water take _mark's index-only path
+    (their faces are walls or touch water); the result is still the face-by-face reference's."""
+    shape = (17, 20, 12)
+    y = np.indices(shape)[1]
+    for phi in (y - 13.3 + 0.4 * np.sin(np.indices(shape)[0]), np.full(shape, -1.0)):
+        u, v, w = random_mac(shape, 5)
+        want = [reference_extrapolation(q, a, phi, 4, open_top=open_top) for a, q in enumerate((u, v, w))]
+        tiles = G.tile_list(G.active_tiles(phi))
+        extrapolate_velocity(u, v, w, phi, 4, tiles=tiles, open_top=open_top, up_axis=1)
+        for got, ref in zip((u, v, w), want):
+            np.testing.assert_allclose(got, ref, rtol=1e-14, atol=1e-14)
+
+
 def test_a_uniform_flow_extrapolates_exactly_and_stays_off_the_walls():
     shape = (16, 16, 16)
     phi = np.indices(shape)[1] - 7.5  # water below y = 7.5 cells
