@@ -64,6 +64,14 @@ def _face_cells(i, j, k, axis, n):
 
 
 @kernel
+def _box_wall(m, n, top_wall):
+    """Whether the face of index m along its own axis (of n cells) lies on the box: the first, or the
+    last unless that is the open top (air above, not a wall). The same rule as _mark's per-face one,
+    which has the face's cells at hand and reads it from them."""
+    return m == 0 or (m == n and top_wall)
+
+
+@kernel
 def _all_water(phi, t, nt):
     """Whether every cell of tile ``t`` (its (3,) tile index) is water."""
     i0, i1 = tile_range(t[0], nt[0], phi.shape[0])
@@ -85,7 +93,8 @@ def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, code, open_ti
 
     A tile all of whose cells are water (without solids) has no UNKNOWN face: each of its faces has a
     cell of the tile on one side, so it is a wall or touches water. Its faces are marked from their
-    index alone, which reads no φ (a full 128³ tank: 3.6 against 16.8 ms for the three components)."""
+    index alone, which reads no φ (a full 128³ tank: 8 against 16.8 ms a substep for the three
+    components)."""
     n = phi.shape
     top_wall = not (open_top and axis == up)  # the face past the last cell along the axis is a wall
     for t in prange(tiles.shape[0]):
@@ -96,15 +105,14 @@ def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, code, open_ti
         if not use_solid and _all_water(phi, tiles[t], nt):
             for i in range(i0, i1):
                 for j in range(j0, j1):
-                    m = i if axis == 0 else j
-                    if axis != 2 and (m == 0 or (m == n[axis] and top_wall)):
+                    if axis != 2 and _box_wall(i if axis == 0 else j, n[axis], top_wall):
                         code[i, j, k0:k1] = FIXED
                         q[i, j, k0:k1] = 0.0
                         continue
                     code[i, j, k0:k1] = KNOWN
                     if axis == 2:  # the walls at either end of the row
                         for k in (k0, k1 - 1):
-                            if k == 0 or (k == n[2] and top_wall):
+                            if _box_wall(k, n[2], top_wall):
                                 code[i, j, k] = FIXED
                                 q[i, j, k] = 0.0
             open_tile[t] = False
