@@ -42,21 +42,33 @@ def _axis_weight(g, n):
 
 
 @kernel(inline=True)
+def blend_corners(q000, q100, q010, q110, q001, q101, q011, q111, fx, fy, fz):
+    """Trilinear blend of the 8 corner values q_abc (a, b, c: 0 lower, 1 upper along x, y, z) with upper
+    weights (fx, fy, fz): along x first, then y, then z."""
+    c00 = q000 * (1.0 - fx) + q100 * fx
+    c10 = q010 * (1.0 - fx) + q110 * fx
+    c01 = q001 * (1.0 - fx) + q101 * fx
+    c11 = q011 * (1.0 - fx) + q111 * fx
+    c0 = c00 * (1.0 - fy) + c10 * fy
+    c1 = c01 * (1.0 - fy) + c11 * fy
+    return c0 * (1.0 - fz) + c1 * fz
+
+
+@kernel(inline=True)
+def upper_corner(i, n):
+    """The upper sample index beside lower index ``i`` from ``_axis_weight`` on an axis of n samples:
+    min(i + 1, n - 1) for such an i, as an offset that does not depend on i (cheaper in loops)."""
+    return i + (1 if n > 1 else 0)
+
+
+@kernel(inline=True)
 def _blend(q, i, fx, j, fy, k, fz):
     """Trilinear blend of the 2x2x2 samples of q from (i, j, k) with upper weights (fx, fy, fz), for
     lower indices from ``_axis_weight`` (so i <= nx - 2, or i = 0 on an axis of one sample)."""
     nx, ny, nz = q.shape
-    # min(i + 1, nx - 1) for such an i, as an offset that does not depend on i (cheaper in loops)
-    i1 = i + (1 if nx > 1 else 0)
-    j1 = j + (1 if ny > 1 else 0)
-    k1 = k + (1 if nz > 1 else 0)
-    c00 = q[i, j, k] * (1.0 - fx) + q[i1, j, k] * fx
-    c10 = q[i, j1, k] * (1.0 - fx) + q[i1, j1, k] * fx
-    c01 = q[i, j, k1] * (1.0 - fx) + q[i1, j, k1] * fx
-    c11 = q[i, j1, k1] * (1.0 - fx) + q[i1, j1, k1] * fx
-    c0 = c00 * (1.0 - fy) + c10 * fy
-    c1 = c01 * (1.0 - fy) + c11 * fy
-    return c0 * (1.0 - fz) + c1 * fz
+    i1, j1, k1 = upper_corner(i, nx), upper_corner(j, ny), upper_corner(k, nz)
+    return blend_corners(q[i, j, k], q[i1, j, k], q[i, j1, k], q[i1, j1, k],
+                         q[i, j, k1], q[i1, j, k1], q[i, j1, k1], q[i1, j1, k1], fx, fy, fz)
 
 
 @kernel(inline=True)
@@ -79,9 +91,7 @@ def trilerp_minmax(q, gx, gy, gz):
     i, _ = _axis_weight(gx, nx)
     j, _ = _axis_weight(gy, ny)
     k, _ = _axis_weight(gz, nz)
-    i1 = i + (1 if nx > 1 else 0)  # as in _blend
-    j1 = j + (1 if ny > 1 else 0)
-    k1 = k + (1 if nz > 1 else 0)
+    i1, j1, k1 = upper_corner(i, nx), upper_corner(j, ny), upper_corner(k, nz)
     lo = q[i, j, k]
     hi = lo
     for a in (i, i1):
