@@ -30,7 +30,7 @@ from numba import prange
 from bubblebatch.jit import kernel
 
 from .levelset import redistance
-from .sampling import _sample_field_points, trilerp, velocity_at
+from .sampling import _axis_weight, _sample_field_points, blend_corners, trilerp, upper_corner, velocity_at
 
 
 @dataclass(frozen=True)
@@ -190,10 +190,44 @@ def _thin(x, ox, oy, oz, dx, nx, ny, nz, alive, per_cell, keep, counts):
             keep[p] = True
 
 
+@kernel
+def _slope(phi, axis, i, j, k, h):
+    """∂φ/∂x_axis at cell (i, j, k), exactly as np.gradient(φ, h) has it: the central difference inside,
+    one-sided at the first and last cells."""
+    n = phi.shape[axis]
+    m = i if axis == 0 else (j if axis == 1 else k)
+    up, dn = min(m + 1, n - 1), max(m - 1, 0)
+    if axis == 0:
+        d = phi[up, j, k] - phi[dn, j, k]
+    elif axis == 1:
+        d = phi[i, up, k] - phi[i, dn, k]
+    else:
+        d = phi[i, j, up] - phi[i, j, dn]
+    return d / (2.0 * h) if 0 < m < n - 1 else d / h
+
+
+@kernel
+def _slope_trilerp(phi, axis, h, gx, gy, gz):
+    """trilerp(np.gradient(φ, h)[axis], gx, gy, gz), the same bits, without a gradient grid: the 8
+    cells' slopes are taken where they are needed."""
+    nx, ny, nz = phi.shape
+    i, fx = _axis_weight(gx, nx)
+    j, fy = _axis_weight(gy, ny)
+    k, fz = _axis_weight(gz, nz)
+    i1, j1, k1 = upper_corner(i, nx), upper_corner(j, ny), upper_corner(k, nz)
+    return blend_corners(
+        _slope(phi, axis, i, j, k, h), _slope(phi, axis, i1, j, k, h),
+        _slope(phi, axis, i, j1, k, h), _slope(phi, axis, i1, j1, k, h),
+        _slope(phi, axis, i, j, k1, h), _slope(phi, axis, i1, j, k1, h),
+        _slope(phi, axis, i, j1, k1, h), _slope(phi, axis, i1, j1, k1, h), fx, fy, fz,
+    )  # fmt: skip
+
+
 @kernel(parallel=True)
-def _attract(x, sign, goal, phi, gx, gy, gz, cx, cy, cz, inv_dx, lo, hi, iterations, tol):
+def _attract(x, sign, goal, phi, h, cx, cy, cz, inv_dx, lo, hi, iterations, tol):
     """Move each new particle along the normal towards its goal level, x += λ (φ_goal - φ(x)) N(x),
-    halving λ when the step would leave the domain (Enright 2002, "initialization of particles")."""
+    halving λ when the step would leave the domain (Enright 2002, "initialization of particles").
+    N is the trilinear interpolant of the cells' central-difference gradient (``_slope_trilerp``)."""
     for p in prange(x.shape[0]):
         px, py, pz = x[p, 0], x[p, 1], x[p, 2]
         target = sign[p] * goal[p]
@@ -204,9 +238,9 @@ def _attract(x, sign, goal, phi, gx, gy, gz, cx, cy, cz, inv_dx, lo, hi, iterati
             f = trilerp(phi, a, b, c)
             if abs(f - target) <= tol:
                 break
-            nxv = trilerp(gx, a, b, c)
-            nyv = trilerp(gy, a, b, c)
-            nzv = trilerp(gz, a, b, c)
+            nxv = _slope_trilerp(phi, 0, h, a, b, c)
+            nyv = _slope_trilerp(phi, 1, h, a, b, c)
+            nzv = _slope_trilerp(phi, 2, h, a, b, c)
             norm = np.sqrt(nxv * nxv + nyv * nyv + nzv * nzv)
             if norm == 0.0:
                 break
@@ -228,6 +262,25 @@ def _attract(x, sign, goal, phi, gx, gy, gz, cx, cy, cz, inv_dx, lo, hi, iterati
 # ---------------------------------------------------------------------------------------------------
 # The particle set
 # ---------------------------------------------------------------------------------------------------
+
+
+def _rows_where(x: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """x[keep] for (n, 3) positions, in Fortran order as the set keeps them: built a coordinate (a
+    contiguous column) at a time, the same rows in the same order. NumPy's row gather over a Fortran
+    array is strided and returns C order, which the positions setter then copies again (26 against
+    14 ms for 1.57 M particles, and a second copy of the positions at once)."""
+    out = np.empty((int(np.count_nonzero(keep)), 3), order="F")
+    for e in range(3):
+        out[:, e] = x[:, e][keep]
+    return out
+
+
+def _rows_joined(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rows of a, then those of b, in one Fortran-ordered (n, 3) array (np.concatenate gives C order)."""
+    out = np.empty((len(a) + len(b), 3), order="F")
+    out[: len(a)] = a
+    out[len(a) :] = b
+    return out
 
 
 def _key_from(seed) -> np.ndarray:
@@ -326,20 +379,22 @@ class ParticleLevelSet:
         b_min, b_max = self.params.r_min * h, self.params.band * h
         goal = b_min + (b_max - b_min) * rng.random(total)
         sign = np.where(self.phi_at(phi, x) > 0.0, 1, -1).astype(np.int8)
-        gx, gy, gz = (np.ascontiguousarray(g) for g in np.gradient(phi, h))
         c = self._centre0
         _attract(
-            x, sign, goal, phi, gx, gy, gz, c[0], c[1], c[2], 1.0 / h, self._lo, self._hi,
+            x, sign, goal, phi, h, c[0], c[1], c[2], 1.0 / h, self._lo, self._hi,
             int(self.params.attract_iterations), 0.01 * h,
         )  # fmt: skip
         sp = sign * self.phi_at(phi, x)
         keep = (sp >= b_min) & (sp <= b_max)
-        x, sign, sp = x[keep], sign[keep], sp[keep]
+        x, sign, sp = _rows_where(x, keep), sign[keep], sp[keep]
         radius = np.clip(sp, self.params.r_min * h, self.params.r_max * h)
-        return np.asfortranarray(x), radius, sign
+        return x, radius, sign
 
     def _band_cells(self, phi: np.ndarray) -> np.ndarray:
-        return np.flatnonzero(np.abs(phi).reshape(-1) < self.params.band * self.dx)
+        """Flat indices of the cells with |φ| < band (two boolean masks, not a grid of |φ|)."""
+        b = self.params.band * self.dx
+        flat = phi.reshape(-1)
+        return np.flatnonzero((flat < b) & (flat > -b))
 
     def seed_from(self, phi: np.ndarray) -> None:
         """Replace all particles with ``per_cell`` new ones in every cell within the band."""
@@ -369,7 +424,7 @@ class ParticleLevelSet:
         )  # fmt: skip
         if on_top:
             keep = self.positions[:, top] < self._hi[top]
-            self.positions = self.positions[keep]
+            self.positions = _rows_where(self.positions, keep)
             self.radii = self.radii[keep]
             self.signs = self.signs[keep]
         self.substeps += 1
@@ -447,17 +502,17 @@ class ParticleLevelSet:
         alive = np.abs(phi_p) <= band + self.params.r_max * h
         # thin over-full cells: the first per_cell alive particles of each cell stay
         keep = np.empty(len(self), np.bool_)
-        counts = np.zeros(int(np.prod(self.shape)), np.int64)
+        counts = np.zeros(int(np.prod(self.shape)), np.int32)  # at most per_cell each
         o = self.origin
         _thin(self.positions, o[0], o[1], o[2], h, *self.shape, alive, int(self.params.per_cell), keep, counts)
-        self.positions = self.positions[keep]
+        self.positions = _rows_where(self.positions, keep)
         self.radii = self.radii[keep]
         self.signs = self.signs[keep]
         band_cells = self._band_cells(phi)
         missing = np.maximum(self.params.per_cell - counts[band_cells], 0)
         sel = missing > 0
         x, r, s = self._new_particles(phi, band_cells[sel], missing[sel])
-        self.positions = np.concatenate([self.positions, x])
+        self.positions = _rows_joined(self.positions, x)
         self.radii = np.concatenate([self.radii, r])
         self.signs = np.concatenate([self.signs, s])
         self.substeps = 0

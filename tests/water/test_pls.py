@@ -173,6 +173,33 @@ def test_positions_stay_fortran_ordered_and_checkpoint_in_c_order():
     assert ParticleLevelSet.from_arrays(pls.to_arrays()).positions.flags.f_contiguous
 
 
+def test_the_seeding_normal_is_the_trilinear_numpy_gradient_and_rows_keep_their_order():
+    """_attract's normal (_slope_trilerp, slopes taken where needed) is trilerp of np.gradient(φ, h)
+    to the bit, inside, at the one-sided first and last cells and clamped outside; the position
+    helpers are x[keep] and the concatenation, in Fortran order."""
+    from bubblebatch.water.pls import _rows_joined, _rows_where, _slope_trilerp
+    from bubblebatch.water.sampling import trilerp
+
+    rng = np.random.default_rng(4)
+    h = 0.07
+    phi = rng.standard_normal((7, 5, 6)).cumsum(axis=0)
+    grad = np.gradient(phi, h)
+    pts = rng.uniform(-1.5, 7.5, size=(400, 3))
+    pts[:50] = np.round(pts[:50])  # on cell centres, the ends included
+    for axis in range(3):
+        got = [_slope_trilerp(phi, axis, h, *p) for p in pts]
+        want = [trilerp(grad[axis], *p) for p in pts]
+        np.testing.assert_array_equal(got, want)
+    x = np.asfortranarray(rng.random((50, 3)))
+    keep = rng.random(50) < 0.6
+    kept = _rows_where(x, keep)
+    assert kept.flags.f_contiguous
+    np.testing.assert_array_equal(kept, x[keep])
+    both = _rows_joined(kept, x[:7])
+    assert both.flags.f_contiguous
+    np.testing.assert_array_equal(both, np.concatenate([x[keep], x[:7]]))
+
+
 def test_pls_bits_do_not_depend_on_the_thread_count():
     n = 16
     dx = 1.0 / n
