@@ -264,22 +264,22 @@ def _attract(x, sign, goal, phi, h, cx, cy, cz, inv_dx, lo, hi, iterations, tol)
 # ---------------------------------------------------------------------------------------------------
 
 
-def _rows_where(x: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    """x[keep] for (n, 3) positions, in Fortran order as the set keeps them: built a coordinate (a
-    contiguous column) at a time, the same rows in the same order. NumPy's row gather over a Fortran
-    array is strided and returns C order, which the positions setter then copies again (26 against
-    14 ms for 1.57 M particles, and a second copy of the positions at once)."""
-    out = np.empty((int(np.count_nonzero(keep)), 3), order="F")
-    for e in range(3):
-        out[:, e] = x[:, e][keep]
-    return out
-
-
-def _rows_joined(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The rows of a, then those of b, in one Fortran-ordered (n, 3) array (np.concatenate gives C order)."""
-    out = np.empty((len(a) + len(b), 3), order="F")
-    out[: len(a)] = a
-    out[len(a) :] = b
+def _kept_then(a: np.ndarray, keep: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+    """a[keep] followed by b, in one new array laid out like the particle set keeps it (an (n, 3) one in
+    Fortran order): the kept rows are compressed straight into it, a coordinate (a contiguous column) at
+    a time, in their order. Without an intermediate a[keep] of the whole rows, and without NumPy's row
+    gather over a Fortran array, which is strided and returns C order for the positions setter to copy
+    again (positions of 1.57 M particles: 14 against 26 ms)."""
+    m = int(np.count_nonzero(keep))
+    tail = 0 if b is None else len(b)
+    out = np.empty((m + tail,) + a.shape[1:], a.dtype, order="F")
+    if a.ndim == 1:
+        out[:m] = a[keep]
+    else:
+        for e in range(a.shape[1]):
+            out[:m, e] = a[:, e][keep]  # a column at a time: np.compress(..., out=) is slower (21 against 14 ms)
+    if tail:
+        out[m:] = b
     return out
 
 
@@ -386,7 +386,7 @@ class ParticleLevelSet:
         )  # fmt: skip
         sp = sign * self.phi_at(phi, x)
         keep = (sp >= b_min) & (sp <= b_max)
-        x, sign, sp = _rows_where(x, keep), sign[keep], sp[keep]
+        x, sign, sp = _kept_then(x, keep), sign[keep], sp[keep]
         radius = np.clip(sp, self.params.r_min * h, self.params.r_max * h)
         return x, radius, sign
 
@@ -424,7 +424,7 @@ class ParticleLevelSet:
         )  # fmt: skip
         if on_top:
             keep = self.positions[:, top] < self._hi[top]
-            self.positions = _rows_where(self.positions, keep)
+            self.positions = _kept_then(self.positions, keep)
             self.radii = self.radii[keep]
             self.signs = self.signs[keep]
         self.substeps += 1
@@ -505,16 +505,16 @@ class ParticleLevelSet:
         counts = np.zeros(int(np.prod(self.shape)), np.int32)  # at most per_cell each
         o = self.origin
         _thin(self.positions, o[0], o[1], o[2], h, *self.shape, alive, int(self.params.per_cell), keep, counts)
-        self.positions = _rows_where(self.positions, keep)
-        self.radii = self.radii[keep]
-        self.signs = self.signs[keep]
+        del phi_p, alive
         band_cells = self._band_cells(phi)
         missing = np.maximum(self.params.per_cell - counts[band_cells], 0)
+        del counts
         sel = missing > 0
         x, r, s = self._new_particles(phi, band_cells[sel], missing[sel])
-        self.positions = _rows_joined(self.positions, x)
-        self.radii = np.concatenate([self.radii, r])
-        self.signs = np.concatenate([self.signs, s])
+        # the kept particles, then the new ones: each array built once, beside the old one only
+        self.positions = _kept_then(self.positions, keep, x)
+        self.radii = _kept_then(self.radii, keep, r)
+        self.signs = _kept_then(self.signs, keep, s)
         self.substeps = 0
         return True
 

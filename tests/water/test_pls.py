@@ -177,7 +177,7 @@ def test_the_seeding_normal_is_the_trilinear_numpy_gradient_and_rows_keep_their_
     """_attract's normal (_slope_trilerp, slopes taken where needed) is trilerp of np.gradient(φ, h)
     to the bit, inside, at the one-sided first and last cells and clamped outside; the position
     helpers are x[keep] and the concatenation, in Fortran order."""
-    from bubblebatch.water.pls import _rows_joined, _rows_where, _slope_trilerp
+    from bubblebatch.water.pls import _kept_then, _slope_trilerp
     from bubblebatch.water.sampling import trilerp
 
     rng = np.random.default_rng(4)
@@ -192,12 +192,14 @@ def test_the_seeding_normal_is_the_trilinear_numpy_gradient_and_rows_keep_their_
         np.testing.assert_array_equal(got, want)
     x = np.asfortranarray(rng.random((50, 3)))
     keep = rng.random(50) < 0.6
-    kept = _rows_where(x, keep)
+    kept = _kept_then(x, keep)
     assert kept.flags.f_contiguous
     np.testing.assert_array_equal(kept, x[keep])
-    both = _rows_joined(kept, x[:7])
+    both = _kept_then(x, keep, x[:7])
     assert both.flags.f_contiguous
     np.testing.assert_array_equal(both, np.concatenate([x[keep], x[:7]]))
+    r = rng.random(50)
+    np.testing.assert_array_equal(_kept_then(r, keep, r[:3]), np.concatenate([r[keep], r[:3]]))
 
 
 def test_pls_bits_do_not_depend_on_the_thread_count():
