@@ -13,8 +13,9 @@ throughput against a STREAM-style triad, and memory per cell.
 * throughput: SL advection of a scalar on the whole 64³ grid, counted as 5 doubles a cell (q and the
   three velocity components read, q written), against a triad a = b + s c on 2²⁴ doubles (3 doubles an
   element), both on the same threads in the same run.
-* memory: the peak of NumPy allocations (tracemalloc) during one substep of the full tank plus the
-  work arrays the solver keeps between substeps, and the bytes of the state (``to_arrays``), per cell.
+* memory: the peak of NumPy allocations (tracemalloc) within a substep plus the work arrays the solver
+  keeps between substeps, over a reseeding cycle (21 substeps) of a full tank and of a half-full one,
+  and the bytes of the state (``to_arrays``), per cell.
 
 ``python -m bench.bench_water_step [--n 64] [--steps 20] [--tiles-n 64 96]``; figures also to bench/out/water_step.json.
 """
@@ -125,19 +126,30 @@ def bench_throughput(n: int, reps: int) -> dict:
             "advect_sl_s": statistics.median(adv), "advect_cells_per_s": n**3 / statistics.median(adv)}
 
 
-def bench_memory(n: int) -> dict:
-    s = settings(n)
-    ws = WaterSolver.from_shapes(s, fill_level=BOX)
-    ws.step(ws.max_dt())
+def bench_memory(n: int, steps: int = 21) -> dict:
+    """Peak bytes per cell over ``steps`` substeps (one PLS reseeding among them) of a full tank and of
+    a half-full one (whose marker particles and reseeding a full tank hardly has): the peak of NumPy
+    allocations (tracemalloc) within a substep plus the scratch the solver keeps between substeps."""
     cells = n**3
-    tracemalloc.start()
-    ws.step(ws.max_dt())
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    state = sum(a.nbytes for a in ws.to_arrays().values())
-    kept = ws.scratch_bytes  # allocated before tracing began, live through every substep
-    return {"step_peak_bytes_per_cell": (peak + kept) / cells, "state_bytes_per_cell": state / cells,
-            "scratch_bytes_per_cell": kept / cells}
+    out = {}
+    for name, fill in (("full", 1.0), ("half", 0.5)):
+        ws = WaterSolver.from_shapes(settings(n), fill_level=fill * BOX)
+        ws.step(ws.max_dt())
+        peaks = []
+        for _ in range(steps):
+            tracemalloc.start()
+            ws.step(ws.max_dt())
+            _, peak = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
+            peaks.append(peak)
+        kept = ws.scratch_bytes  # allocated before tracing began, live through every substep
+        out[name] = {"peak_bytes_per_cell": (max(peaks) + kept) / cells,
+                     "median_bytes_per_cell": (statistics.median(peaks) + kept) / cells,
+                     "scratch_bytes_per_cell": kept / cells,
+                     "state_bytes_per_cell": sum(a.nbytes for a in ws.to_arrays().values()) / cells}
+    worst = max(out.values(), key=lambda m: m["peak_bytes_per_cell"])
+    out["step_peak_bytes_per_cell"] = worst["peak_bytes_per_cell"]
+    return out
 
 
 def main(argv=None) -> dict:
@@ -178,8 +190,11 @@ def main(argv=None) -> dict:
           f"{b['fraction_of_triad']:.2f} of triad ({b['advect_cells_per_s'] / 1e6:.1f} Mcells/s)", flush=True)
     m = bench_memory(args.n)
     out["memory"] = m
-    print(f"  memory: step peak {m['step_peak_bytes_per_cell']:.0f} B/cell (of which kept scratch "
-          f"{m['scratch_bytes_per_cell']:.0f}), state {m['state_bytes_per_cell']:.0f} B/cell")
+    for name in ("full", "half"):
+        t = m[name]
+        print(f"  memory, {name} tank: peak {t['peak_bytes_per_cell']:.0f} B/cell over a reseeding cycle "
+              f"(median substep {t['median_bytes_per_cell']:.0f}; kept scratch {t['scratch_bytes_per_cell']:.0f}), "
+              f"state {t['state_bytes_per_cell']:.0f} B/cell", flush=True)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(out, indent=2))
     return out
