@@ -9,9 +9,12 @@ from typing import Any
 
 from .schema import REQUIRED, SECTION_BY_NAME, SECTIONS, Key, Section
 
-# Estimated bytes per water-grid cell once the water solver runs: velocities (3 faces), phi, pressure,
-# multigrid levels, BFECC scratch and marker particles (~32 per surface cell, amortised).
-BYTES_PER_CELL = 160
+# Estimated peak bytes per water-grid cell once the water solver runs: the state (velocities, φ,
+# pressures, marker particles), the scratch it keeps and a substep's temporaries. Measured by
+# `python -m bench.bench_water_step` over a reseeding cycle: 167 B/cell in a full 96³ tank and 192 in a
+# half-full one (its marker particles); small grids, where the guard does not bind, need more per cell
+# (the surface's share is larger: 218 B/cell half full at 64³).
+BYTES_PER_CELL = 180
 
 
 def _show(value: Any) -> str:
