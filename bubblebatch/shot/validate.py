@@ -10,10 +10,10 @@ from typing import Any
 from .schema import REQUIRED, SECTION_BY_NAME, SECTIONS, Key, Section
 
 # Estimated peak bytes per water-grid cell once the water solver runs: the state (velocities, φ,
-# pressures, marker particles), the scratch it keeps and a substep's temporaries. Measured by
-# `python -m bench.bench_water_step` over a reseeding cycle: 167 B/cell in a full 96³ tank and 192 in a
-# half-full one (its marker particles); small grids, where the guard does not bind, need more per cell
-# (the surface's share is larger: 218 B/cell half full at 64³).
+# pressures, marker particles), the scratch it keeps and a substep's temporaries. Measured as
+# bench_water_step's memory figure (the peak over a reseeding cycle): 163 B/cell in a full 128³ tank
+# and 180 in a half-full one (on its reseed substep). The surface's share falls with resolution, so
+# smaller grids, where the guard does not bind, need more per cell (192 at 96³, 218 at 64³, half full).
 BYTES_PER_CELL = 180
 
 
