@@ -14,7 +14,9 @@ from .schema import REQUIRED, SECTION_BY_NAME, SECTIONS, Key, Section
 # bench_water_step's memory figure (the peak over a reseeding cycle): 163 B/cell in a full 128³ tank
 # and 180 in a half-full one (on its reseed substep). The surface's share falls with resolution, so
 # smaller grids, where the guard does not bind, need more per cell (192 at 96³, 218 at 64³, half full).
-BYTES_PER_CELL = 180
+# 5 % above that peak, for what the figure does not see (allocator slack, the bubbles, export buffers);
+# tests/water/test_solver.py checks the 128³ peak against it.
+BYTES_PER_CELL = 190
 
 
 def _show(value: Any) -> str:

@@ -336,3 +336,29 @@ fill_level = 0.04
     assert calls == []
     stats = stage.frame_stats()["water"]
     assert len(calls) == 1 and stats["water_volume"] > 0 and stats["pressure_iterations_max"] >= 0
+
+
+@pytest.mark.slow
+def test_the_shot_memory_estimate_covers_a_reseeding_cycle_at_128_cubed():
+    """The shot validator refuses a grid by BYTES_PER_CELL: it must not be below what the solver takes.
+    A half-full 128³ tank with the particle level set (the worst of bench_water_step's tanks at the
+    sizes where the guard binds), over 21 substeps with one reseeding among them: the peak of NumPy's
+    allocations within a substep plus the scratch kept between substeps. Measured: 179.5 B/cell, against
+    the estimate's 190."""
+    import tracemalloc
+
+    from bubblebatch.shot.validate import BYTES_PER_CELL
+
+    n = 128
+    s = tank_settings(n)
+    ws = WaterSolver.from_shapes(s, fill_level=0.1)
+    for _ in range(21):  # a whole cycle first: tracemalloc would also count compiling the reseed's kernels
+        ws.step(ws.max_dt())
+    peak = 0
+    for _ in range(21):
+        tracemalloc.start()
+        ws.step(ws.max_dt())
+        peak = max(peak, tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert ws.pls.substeps < 21  # a reseeding came
+    assert (peak + ws.scratch_bytes) / n**3 <= BYTES_PER_CELL
