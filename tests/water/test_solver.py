@@ -354,11 +354,12 @@ def test_the_shot_memory_estimate_covers_a_reseeding_cycle_at_128_cubed():
     ws = WaterSolver.from_shapes(s, fill_level=0.1)
     for _ in range(21):  # a whole cycle first: tracemalloc would also count compiling the reseed's kernels
         ws.step(ws.max_dt())
-    peak = 0
+    peak, reseeded = 0, False
     for _ in range(21):
         tracemalloc.start()
         ws.step(ws.max_dt())
         peak = max(peak, tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
-    assert ws.pls.substeps < 21  # a reseeding came
+        reseeded |= ws.pls.substeps == 0
+    assert reseeded
     assert (peak + ws.scratch_bytes) / n**3 <= BYTES_PER_CELL
