@@ -71,27 +71,28 @@ def _box_wall(m, n, top_wall):
     return m == 0 or (m == n and top_wall)
 
 
-@kernel
-def _all_water(phi, t, nt):
-    """Whether every cell of tile ``t`` (its (3,) tile index) is water."""
-    i0, i1 = tile_range(t[0], nt[0], phi.shape[0])
-    j0, j1 = tile_range(t[1], nt[1], phi.shape[1])
-    k0, k1 = tile_range(t[2], nt[2], phi.shape[2])
-    for i in range(i0, i1):
-        for j in range(j0, j1):
-            for k in range(k0, k1):
-                if not phi[i, j, k] < 0.0:
-                    return False
-    return True
+@kernel(parallel=True)
+def _water_only(phi, nt, tiles, out):
+    """out[t]: whether every cell of tile t is water (for _mark, once for the three components)."""
+    for t in prange(tiles.shape[0]):
+        i0, i1 = tile_range(tiles[t, 0], nt[0], phi.shape[0])
+        j0, j1 = tile_range(tiles[t, 1], nt[1], phi.shape[1])
+        k0, k1 = tile_range(tiles[t, 2], nt[2], phi.shape[2])
+        all_water = True
+        for i in range(i0, i1):
+            for j in range(j0, j1):
+                for k in range(k0, k1):
+                    all_water &= phi[i, j, k] < 0.0
+        out[t] = all_water
 
 
 @kernel(parallel=True)
-def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, code, open_tile):
+def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, water_only, code, open_tile):
     """code = KNOWN on faces touching water, FIXED on wall and solid faces (value set to 0), else UNKNOWN;
     open_tile[t]: whether tile t has an UNKNOWN face (a tile of water and walls has none, and the
     layers skip it).
 
-    A tile all of whose cells are water (without solids) has no UNKNOWN face: each of its faces has a
+    A tile all of whose cells are water (``water_only``; without solids) has no UNKNOWN face: each of its faces has a
     cell of the tile on one side, so it is a wall or touches water. Its faces are marked from their
     index alone, which reads no φ (a full 128³ tank: 8 against 16.8 ms a substep for the three
     components)."""
@@ -102,7 +103,7 @@ def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, code, open_ti
         i0, i1 = tile_range(tiles[t, 0], nt[0], q.shape[0])
         j0, j1 = tile_range(tiles[t, 1], nt[1], q.shape[1])
         k0, k1 = tile_range(tiles[t, 2], nt[2], q.shape[2])
-        if not use_solid and _all_water(phi, tiles[t], nt):
+        if not use_solid and water_only[t]:
             for i in range(i0, i1):
                 for j in range(j0, j1):
                     if axis != 2 and _box_wall(i if axis == 0 else j, n[axis], top_wall):
@@ -401,10 +402,13 @@ def extrapolate_velocity(u, v, w, phi, layers: int, tiles: np.ndarray | None = N
         tiles = np.ascontiguousarray(np.argwhere(np.ones(tuple(nt), bool)), np.int64)
     use_solid = solid is not None
     sol = np.ascontiguousarray(solid, np.bool_) if use_solid else np.zeros((1, 1, 1), np.bool_)
+    water_only = np.zeros(len(tiles), np.bool_)
+    if not use_solid:
+        _water_only(phi, nt, tiles, water_only)
     for axis, q in enumerate((u, v, w)):
         code = np.zeros(q.shape, np.int8)  # UNKNOWN; untouched pages outside the tiles stay unmapped
         open_tile = np.empty(len(tiles), np.bool_)
-        _mark(q, axis, phi, sol, use_solid, bool(open_top), int(up_axis), nt, tiles, code, open_tile)
+        _mark(q, axis, phi, sol, use_solid, bool(open_top), int(up_axis), nt, tiles, water_only, code, open_tile)
         for layer in range(1, int(layers) + 1):
             _layer(q, code, layer, nt, tiles, open_tile)
         _clear_unreached(q, code, nt, tiles, open_tile)
