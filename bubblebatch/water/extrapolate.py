@@ -92,10 +92,10 @@ def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, water_only, c
     open_tile[t]: whether tile t has an UNKNOWN face (a tile of water and walls has none, and the
     layers skip it).
 
-    A tile all of whose cells are water (``water_only``; without solids) has no UNKNOWN face: each of its faces has a
-    cell of the tile on one side, so it is a wall or touches water. Its faces are marked from their
-    index alone, which reads no φ (a full 128³ tank: 8 against 16.8 ms a substep for the three
-    components)."""
+    A tile all of whose cells are water (``water_only``; without solids) has no UNKNOWN face: each of
+    its faces has a cell of the tile on one side, so it is a wall or touches water. Its faces are
+    marked from their index alone, which reads no φ (a full 128³ tank's extrapolate_velocity: 4.2
+    against 16.1 ms)."""
     n = phi.shape
     top_wall = not (open_top and axis == up)  # the face past the last cell along the axis is a wall
     for t in prange(tiles.shape[0]):
