@@ -2,7 +2,7 @@
 
 The shot's ``water.colliders`` become one signed distance φ_s on the cell centres of the domain grid
 (m, negative inside; the union of the meshes, each from OpenVDB's mesh-to-level-set through
-``water.levelset.mesh_sdf``, exact within three cells of the surface). The water solver takes the
+``geometry.shapes.mesh_sdf``, exact within three cells of the surface). The water solver takes the
 cells with φ_s < 0 as solid (zero normal velocity on their faces, Neumann pressure), and the initial
 water is cut by them. Bubble particles that come within their radius of a collider are put back on
 its surface and lose the velocity into it (``bubbles.collide``), so they slide along it.
@@ -30,8 +30,7 @@ class Colliders:
         paths = cfg["water"].get("colliders", [])
         if not paths:
             return None
-        from ..water.grid import grid_shape
-        from ..water.levelset import mesh_sdf
+        from ..geometry.shapes import grid_shape, mesh_sdf
 
         d = cfg["domain"]
         shape = grid_shape(d["min"], d["max"], d["voxel_size"])

@@ -22,19 +22,9 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
+from ..geometry.shapes import grid_shape  # noqa: F401 (the domain grid's cell counts, used with the MAC grid)
+
 TILE = 8
-
-
-def grid_shape(domain_min, domain_max, dx: float) -> tuple[int, int, int]:
-    """Cells along each axis of the box [domain_min, domain_max] at cell size dx (rounded, at least 1).
-
-    The grid spans origin = domain_min to origin + shape·dx; a box that is not a whole number of cells
-    is rounded to the nearest one.
-    """
-    ext = np.asarray(domain_max, float) - np.asarray(domain_min, float)
-    if np.any(ext <= 0) or not dx > 0:
-        raise ValueError(f"empty domain {domain_min}..{domain_max} or bad dx {dx}")
-    return tuple(max(1, int(round(e / dx))) for e in ext)
 
 
 def tile_shape(cell_shape) -> tuple[int, int, int]:

@@ -29,34 +29,27 @@ interpolation crossing along each axis (biased inwards on convex surfaces), the 
 everywhere (biased by O(dx/R)), Godunov fast sweeping right from the surface (first order: 0.3 dx off
 within three cells).
 
-Initial shapes are a union (min) of signed distances: the half-space below a fill level, axis-aligned
-boxes, spheres and closed triangle meshes. Meshes are converted with OpenVDB's mesh-to-level-set
-(``pyopenvdb.FloatGrid.createLevelSetFromPolygons``) when available, else with a parity-voxelised,
-brute-force narrow band in Numba. A union of several shapes (whose min is not a distance inside
-overlaps) or a mesh (whose OpenVDB distance is narrow-band) is redistanced once away from the surface;
-within MESH_EXACT_CELLS of it the shapes' own distances are kept.
+The initial water is a union (min) of the signed distances of bubblebatch.geometry.shapes: the
+half-space below a fill level, axis-aligned boxes, spheres and closed triangle meshes. A union of
+several shapes (whose min is not a distance inside overlaps) or a mesh (whose OpenVDB distance is
+narrow-band) is redistanced once away from the surface; within MESH_EXACT_CELLS of it the shapes' own
+distances are kept.
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 from numba import prange
 
 from bubblebatch.jit import kernel
 
+from ..geometry.shapes import MESH_BACKENDS, box_sdf, cell_centres, mesh_sdf, sphere_sdf  # noqa: F401 (re-exported)
 from .grid import crossing_box, dilate_cells, mask_rows
 from .scratch import check_out
 from .sampling import trilerp
 
-try:  # Debian's python3-openvdb; optional
-    import pyopenvdb as _vdb
-except ImportError:  # pragma: no cover - depends on the machine
-    _vdb = None
-
-MESH_BACKENDS = ("auto", "openvdb", "numba")
 MESH_EXACT_CELLS = 2.5  # initial_phi keeps the shapes' own distances within this many cells (< band 3)
 NEAR_CELLS = 4  # closest points are carried this many cells (Chebyshev) out from the interface
 KMAX = 0.25  # largest curvature (1/cells) a closest point's patch is given
@@ -560,165 +553,8 @@ def water_volume(phi: np.ndarray, dx: float, method: str = "subcell", samples: i
 
 
 # ---------------------------------------------------------------------------------------------------
-# Initial shapes
+# Initial water: a union of the shapes of bubblebatch.geometry.shapes
 # ---------------------------------------------------------------------------------------------------
-
-
-def cell_centres(shape, origin, dx):
-    """World coordinates (X, Y, Z) of the cell centres, each of ``shape``."""
-    o = np.asarray(origin, dtype=np.float64).reshape(3)
-    axes = [o[a] + (np.arange(shape[a]) + 0.5) * dx for a in range(3)]
-    return np.meshgrid(*axes, indexing="ij")
-
-
-def sphere_sdf(shape, origin, dx, centre, radius) -> np.ndarray:
-    x, y, z = cell_centres(shape, origin, dx)
-    c = np.asarray(centre, dtype=np.float64)
-    return np.sqrt((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2) - float(radius)
-
-
-def box_sdf(shape, origin, dx, lo, hi) -> np.ndarray:
-    """Exact signed distance to the axis-aligned box [lo, hi]."""
-    x = cell_centres(shape, origin, dx)
-    lo = np.asarray(lo, dtype=np.float64)
-    hi = np.asarray(hi, dtype=np.float64)
-    q = [np.maximum(lo[a] - x[a], x[a] - hi[a]) for a in range(3)]
-    outside = np.sqrt(sum(np.maximum(qa, 0.0) ** 2 for qa in q))
-    inside = np.minimum(np.maximum(np.maximum(q[0], q[1]), q[2]), 0.0)
-    return outside + inside
-
-
-@kernel(inline=True)
-def _closest_on_triangle(p, a, b, c):
-    """Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection, §5.1.5)."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = ab @ ap
-    d2 = ac @ ap
-    if d1 <= 0.0 and d2 <= 0.0:
-        r = ap
-        return r @ r
-    bp = p - b
-    d3 = ab @ bp
-    d4 = ac @ bp
-    if d3 >= 0.0 and d4 <= d3:
-        return bp @ bp
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        r = ap - (d1 / (d1 - d3)) * ab
-        return r @ r
-    cp = p - c
-    d5 = ab @ cp
-    d6 = ac @ cp
-    if d6 >= 0.0 and d5 <= d6:
-        return cp @ cp
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        r = ap - (d2 / (d2 - d6)) * ac
-        return r @ r
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        r = bp - t * (c - b)
-        return r @ r
-    den = 1.0 / (va + vb + vc)
-    r = ap - (vb * den) * ab - (vc * den) * ac
-    return r @ r
-
-
-@kernel
-def _mesh_band_and_parity(tris, shape, band, dist, crossings):
-    """Serial (min and += are order-independent): unsigned distance (index units) within ``band`` of
-    each triangle, and for every x-row (j, k) the number of surface crossings before each cell."""
-    nx, ny, nz = shape[0], shape[1], shape[2]
-    p = np.empty(3)
-    for t in range(tris.shape[0]):
-        a = tris[t, 0]
-        b = tris[t, 1]
-        c = tris[t, 2]
-        lo = np.empty(3, np.int64)
-        hi = np.empty(3, np.int64)
-        n = (nx, ny, nz)
-        for ax in range(3):
-            lo[ax] = max(0, int(math.floor(min(a[ax], min(b[ax], c[ax])) - band)))
-            hi[ax] = min(n[ax] - 1, int(math.ceil(max(a[ax], max(b[ax], c[ax])) + band)))
-        for i in range(lo[0], hi[0] + 1):
-            for j in range(lo[1], hi[1] + 1):
-                for k in range(lo[2], hi[2] + 1):
-                    p[0] = i
-                    p[1] = j
-                    p[2] = k
-                    s = math.sqrt(_closest_on_triangle(p, a, b, c))
-                    if s < dist[i, j, k]:
-                        dist[i, j, k] = s
-        # parity rays along +x through (j + δ, k + δ'); the offsets avoid hitting edges and vertices
-        # that sit exactly on cell-centre lines
-        jlo = max(0, int(math.floor(min(a[1], min(b[1], c[1])))))
-        jhi = min(ny - 1, int(math.ceil(max(a[1], max(b[1], c[1])))))
-        klo = max(0, int(math.floor(min(a[2], min(b[2], c[2])))))
-        khi = min(nz - 1, int(math.ceil(max(a[2], max(b[2], c[2])))))
-        for j in range(jlo, jhi + 1):
-            y = j + 1.2345e-7
-            for k in range(klo, khi + 1):
-                z = k + 2.7183e-7
-                # barycentric coordinates of (y, z) in the projected triangle
-                det = (b[1] - a[1]) * (c[2] - a[2]) - (c[1] - a[1]) * (b[2] - a[2])
-                if det == 0.0:
-                    continue
-                l1 = ((y - a[1]) * (c[2] - a[2]) - (c[1] - a[1]) * (z - a[2])) / det
-                l2 = ((b[1] - a[1]) * (z - a[2]) - (y - a[1]) * (b[2] - a[2])) / det
-                l0 = 1.0 - l1 - l2
-                if l0 < 0.0 or l1 < 0.0 or l2 < 0.0:
-                    continue
-                xc = l0 * a[0] + l1 * b[0] + l2 * c[0]
-                first = int(math.floor(xc)) + 1  # cells i > xc lie past this crossing
-                if first < 0:
-                    first = 0
-                if first < nx:
-                    crossings[first, j, k] += 1
-
-
-def _load_mesh(mesh):
-    import trimesh
-
-    if isinstance(mesh, (str, Path)):
-        mesh = trimesh.load(str(mesh), force="mesh")
-    if not isinstance(mesh, trimesh.Trimesh):
-        raise ValueError(f"not a triangle mesh: {mesh!r}")
-    if not mesh.is_watertight:
-        raise ValueError("water meshes must be closed (watertight) triangle meshes")
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-
-
-def mesh_sdf(mesh, shape, origin, dx, backend: str = "auto", band_cells: float = 3.0) -> np.ndarray:
-    """Signed distance (m, negative inside) to a closed triangle mesh, exact within ``band_cells``.
-
-    ``mesh`` is a path trimesh can load or a ``trimesh.Trimesh``. Beyond the band the values are ±band
-    (OpenVDB's background) or ±inf (Numba backend) with the right sign; ``initial_phi`` redistances them.
-    """
-    if backend not in MESH_BACKENDS:
-        raise ValueError(f"unknown mesh backend {backend!r}; expected one of {MESH_BACKENDS}")
-    verts, faces = _load_mesh(mesh)
-    h = float(dx)
-    # index space of the cell centres: cell (i, j, k) <-> point (i, j, k) (OpenVDB voxel centres)
-    idx = (verts - np.asarray(origin, dtype=np.float64).reshape(3)) / h - 0.5
-    if backend == "openvdb" or (backend == "auto" and _vdb is not None):
-        if _vdb is None or not hasattr(_vdb.FloatGrid, "createLevelSetFromPolygons"):
-            raise RuntimeError("pyopenvdb with createLevelSetFromPolygons is not available")
-        grid = _vdb.FloatGrid.createLevelSetFromPolygons(
-            idx * h, triangles=faces.astype(np.int32), transform=_vdb.createLinearTransform(voxelSize=h),
-            halfWidth=float(band_cells),
-        )  # fmt: skip
-        dense = np.empty(tuple(shape), dtype=np.float32)
-        grid.copyToArray(dense, ijk=(0, 0, 0))
-        return dense.astype(np.float64)
-    tris = np.ascontiguousarray(idx[faces])
-    dist = np.full(tuple(shape), np.inf)
-    crossings = np.zeros(tuple(shape), dtype=np.int64)
-    _mesh_band_and_parity(tris, np.array(shape, np.int64), float(band_cells), dist, crossings)
-    inside = (np.cumsum(crossings, axis=0) & 1).astype(bool)
-    return np.where(inside, -dist, dist) * h
 
 
 def initial_phi(
