@@ -4,4 +4,4 @@ Physics after Kim, Lee, Kim & Kim, "Controlling shapes of air bubbles in a multi
 simulation" (The Visual Computer, 2012) and Hong et al., "Bubbles Alive" (SIGGRAPH 2008).
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

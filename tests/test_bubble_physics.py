@@ -84,7 +84,7 @@ def test_two_touching_bubbles_merge_into_one_cluster_with_one_id():
     advance(state, stage, 0.05)
     assert len(np.unique(state.particles.bubble)) == 1
     assert state.particles.bubble[0] == 0  # equal shares: the smaller id survives
-    assert stage.frame_stats()["merges"] == 1
+    assert stage.frame_stats(state)["merges"] == 1
 
 
 def test_separate_bubbles_keep_their_ids():

@@ -1,11 +1,12 @@
 """The bubble stage of a substep.
 
-prepare (a pure function of the state, so a resumed run takes the same substeps):
-    neighbours -> density -> pressure eq. (3) + cohesion -> clusters and bubble ids ->
-    buoyancy + drag eqs. (7)-(8) -> accelerations
+prepare (a pure function of the state and the time, so a resumed run takes the same substeps):
+    neighbours -> density -> clusters and bubble ids -> the force context (bubblebatch.bubbles.forces)
+    -> every planned force term: pressure eq. (3) + cohesion, drag eqs. (7)-(8), buoyancy, vorticity
+    confinement, target and curve control -> accelerations
 step(dt):
     apply the new bubble ids -> integrate (symplectic Euler) -> viscosity -> walls and colliders ->
-    burst bubbles whose centre left the water -> emit the bubbles owed over dt
+    the terms' own state -> burst bubbles whose centre left the water -> emit the bubbles owed over dt
 
 Inertia: a bubble accelerates the water around it, so each particle's inertia is
 (rho_air + C_m rho_water) V_i with the added-mass coefficient C_m (0.5 for a sphere); without it an air
@@ -22,22 +23,22 @@ import numpy as np
 
 from ..model.colliders import Colliders
 from ..model.particles import AirParticles
-from ..model.state import SimState
+from ..model.state import SimState, next_substep
 from ..model.water_field import WaterField
-from . import clusters, drag, emit, neighbours, sph
+from . import clusters, emit, neighbours, sph
+from .forces import DragReaction, ForceContext, ForceTerm
 from .kernels import SUPPORT_PER_RADIUS
+from .terms import build_terms
 
 
 @dataclass
 class _Prepared:
     n: int
+    time: float
     accel: np.ndarray
     relabel: clusters.Relabel
-    rho: np.ndarray
-    mass: np.ndarray
-    support: np.ndarray
-    nbrs: neighbours.Neighbours
-    reaction: tuple  # (bubble centres (nc, 3), total drag on each bubble (nc, 3) in N)
+    ctx: ForceContext | None
+    reaction: DragReaction
 
 
 @dataclass
@@ -59,7 +60,8 @@ class _FrameCounters:
 class BubbleStage:
     name = "bubbles"
 
-    def __init__(self, cfg: dict, water: WaterField, subcycle: bool = False, colliders: Colliders | None = None):
+    def __init__(self, cfg: dict, water: WaterField, subcycle: bool = False, colliders: Colliders | None = None,
+                 terms: list[str] | None = None):
         self.cfg = cfg
         self.b = cfg["bubbles"]
         self.w = cfg["water"]
@@ -70,6 +72,11 @@ class BubbleStage:
         self.lo = np.asarray(cfg["domain"]["min"], float)
         self.hi = np.asarray(cfg["domain"]["max"], float)
         self.emitters = [emit.Emitter.from_spec(e) for e in cfg["emitters"]]
+        if terms is None:  # the stage plan's choice, unless a caller builds the stage on its own
+            from .terms import term_plan
+
+            terms = [name for name, runs, _ in term_plan(cfg) if runs]
+        self.terms: list[ForceTerm] = build_terms(cfg, terms)
         if colliders is None:  # built here unless the stage plan built them once for every stage
             colliders = Colliders.from_shot(cfg)
         self.contact = None
@@ -82,7 +89,9 @@ class BubbleStage:
         self.bubble_count = 0
 
     # -- prepare: forces from the current state ---------------------------------------------------------
-    def prepare(self, state: SimState) -> None:
+    def prepare(self, state: SimState, t: float | None = None) -> None:
+        """Forces at time ``t`` (default: the clock's time; inside the water's subcycle, the sub-substep's)."""
+        t = state.clock.time if t is None else t
         p = state.particles
         n = len(p)
         t0 = time.perf_counter()
@@ -93,59 +102,54 @@ class BubbleStage:
         mass = self.w["air_density"] * p.volume
         rho = sph.density(p.x, mass, support, nbrs.offsets, nbrs.indices) if n else np.zeros(0)
         t0 = fc.clock("density", t0)
-        if n:
-            force = sph.pressure_cohesion_force(p.x, mass, rho, support, nbrs.offsets, nbrs.indices,
-                                                self.b["pressure_k"], self.b["cohesion"], self.w["air_density"])
-        else:
-            force = np.zeros((0, 3))
-        t0 = fc.clock("sph_forces", t0)
         comp, nc = clusters.connected_components(p.x, support, nbrs.offsets, nbrs.indices, clusters.LINK_FRACTION) \
             if n else (np.zeros(0, np.int64), 0)
         rel = clusters.relabel(comp, nc, p.bubble, state.next_bubble)
         mom = clusters.moments(comp, nc, p.x, p.v, p.volume)
         t0 = fc.clock("clusters", t0)
-        reaction = (np.zeros((0, 3)), np.zeros((0, 3)))
-        if n:
-            u_centre = self.water.velocity_at(mom.centre)
-            f_drag = drag.drag_forces(
-                p.x, p.v, p.radius, p.volume, comp, nc, mom.centre, mom.velocity, mom.volume, u_centre,
-                mode=self.b["drag"], distribution=self.b["drag_distribution"], eta=self.b["drag_eta"],
-                rho_water=self.w["density"], rho_air=self.w["air_density"], viscosity=self.w["viscosity"],
-                surface_tension=self.w["surface_tension"], gravity=self.w["gravity"])
-            force += f_drag
-            reaction = (mom.centre, np.stack([np.bincount(comp, weights=f_drag[:, a], minlength=nc)
-                                              for a in range(3)], 1))
-            force += drag.buoyancy_forces(p.volume, self.w["density"], self.w["air_density"], self.w["gravity"],
-                                          self.up)
-        inertia = (self.w["air_density"] + self.b["added_mass"] * self.w["density"]) * p.volume
-        accel = force / inertia[:, None] if n else np.zeros((0, 3))
-        t0 = fc.clock("drag", t0)
-        if n and self.b["vorticity"] > 0:
-            omega = sph.vorticity(p.x, p.v, mass, rho, support, nbrs.offsets, nbrs.indices)
-            accel += sph.vorticity_confinement(p.x, omega, mass, rho, support, nbrs.offsets, nbrs.indices,
-                                               self.b["vorticity"])
-            fc.clock("vorticity", t0)
-        self._prep = _Prepared(n, accel, rel, rho, mass, support, nbrs, reaction)
         self.bubble_count = nc
+        if n == 0:
+            self._prep = _Prepared(0, t, np.zeros((0, 3)), rel, None, DragReaction())
+            return
+        inertia = (self.w["air_density"] + self.b["added_mass"] * self.w["density"]) * p.volume
+        ctx = ForceContext(state=state, time=t, frame=state.clock.frame + 1, up=self.up, x=p.x, v=p.v,
+                           radius=p.radius, volume=p.volume, mass=mass, inertia=inertia, support=support,
+                           nbrs=nbrs, rho=rho, comp=comp, nc=nc, bubble=rel.bubble, bubble_ids=rel.comp_ids,
+                           moments=mom, u_centre=self.water.velocity_at(mom.centre))
+        force = np.zeros((n, 3))
+        accel = np.zeros((n, 3))
+        for term in self.terms:  # forces summed in the plan's order, then divided by the inertia
+            if term.kind == "force":
+                force += term.evaluate(ctx)
+                t0 = fc.clock(term.name, t0)
+        accel = force / inertia[:, None]
+        for term in self.terms:
+            if term.kind == "acceleration":
+                accel += term.evaluate(ctx)
+                t0 = fc.clock(term.name, t0)
+        reaction = next((tm.reaction for tm in self.terms if tm.name == "drag"), DragReaction())
+        self._prep = _Prepared(n, t, accel, rel, ctx, reaction)
 
-    def _prepared(self, state: SimState) -> _Prepared:
-        if self._prep is None or self._prep.n != len(state.particles):
-            self.prepare(state)
+    def _prepared(self, state: SimState, t: float | None = None) -> _Prepared:
+        t = state.clock.time if t is None else t
+        if self._prep is None or self._prep.n != len(state.particles) or self._prep.time != t:
+            self.prepare(state, t)
         return self._prep
 
     def drag_reaction(self, state: SimState) -> tuple[np.ndarray, np.ndarray]:
         """Each bubble's centre and the total drag the water exerts on it (two-way coupling)."""
-        return self._prepared(state).reaction
+        r = self._prepared(state).reaction
+        return r.centres, r.forces
 
     def max_dt(self, state: SimState) -> float:
         """The bubbles' own limit; inf when they subcycle inside the water's (larger) substep."""
         return math.inf if self.subcycle else self._dt_limit(state)
 
-    def _dt_limit(self, state: SimState) -> float:
+    def _dt_limit(self, state: SimState, t: float | None = None) -> float:
         p = state.particles
         if len(p) == 0:
             return math.inf
-        prep = self._prepared(state)
+        prep = self._prepared(state, t)
         r_min = float(p.radius.min())
         v_max = float(np.sqrt(np.einsum("ij,ij->i", p.v, p.v).max()))
         a_max = float(np.sqrt(np.einsum("ij,ij->i", prep.accel, prep.accel).max()))
@@ -164,14 +168,9 @@ class BubbleStage:
         # Subcycle inside the water's substep: the water velocity is held for its duration.
         done = 0.0
         while done < dt:
-            remaining = dt - done
-            h = min(self._dt_limit(state), remaining)
-            last = h >= remaining * (1.0 - 1e-9)
-            if not last and h > 0.5 * remaining:
-                h = 0.5 * remaining
-            if last:
-                h = remaining
-            self._substep(state, h, state.clock.time + done)
+            t = state.clock.time + done
+            h, last = next_substep(self._dt_limit(state, t), dt - done)
+            self._substep(state, h, t)
             done = dt if last else done + h
 
     def _substep(self, state: SimState, dt: float, t: float) -> None:
@@ -179,7 +178,7 @@ class BubbleStage:
         fc.substeps += 1
         p = state.particles
         if len(p):
-            prep = self._prepared(state)
+            prep = self._prepared(state, t)
             t0 = time.perf_counter()
             rel = prep.relabel
             p.bubble[:] = rel.bubble
@@ -189,13 +188,17 @@ class BubbleStage:
             p.v[:] += dt * prep.accel
             visc = self.b["viscosity"]
             if visc > 0:
-                p.v[:] += sph.viscosity_exchange(p.x, p.v, prep.mass, prep.rho, prep.support,
-                                                 prep.nbrs.offsets, prep.nbrs.indices, min(1.0, visc * dt))
+                c = prep.ctx
+                p.v[:] += sph.viscosity_exchange(p.x, p.v, c.mass, c.rho, c.support, c.nbrs.offsets, c.nbrs.indices,
+                                                 min(1.0, visc * dt))
             p.x[:] += dt * p.v
             self._walls(p)
             if self.contact is not None:
                 self.contact.push_out(p.x, p.v, p.radius)
             t0 = fc.clock("integrate", t0)
+            for term in self.terms:
+                term.advance(prep.ctx, state, dt)
+            t0 = fc.clock("terms_state", t0)
             self._burst(state, rel)
             fc.clock("burst", t0)
         self._prep = None
@@ -255,9 +258,13 @@ class BubbleStage:
             self.bubble_count += n
         self._frame.clock("emit", t0)
 
-    def frame_stats(self) -> dict:
+    def frame_stats(self, state: SimState) -> dict:
         f = self._frame
         self._frame = _FrameCounters()
-        return {"bubbles": self.bubble_count, "bubble_substeps": f.substeps, "merges": f.merges, "splits": f.splits,
-                "emitted_bubbles": f.emitted_bubbles, "burst_bubbles": f.burst_bubbles,
-                "burst_particles": f.burst_particles, "wall": f.wall}
+        out = {"bubbles": self.bubble_count, "bubble_substeps": f.substeps, "merges": f.merges, "splits": f.splits,
+               "emitted_bubbles": f.emitted_bubbles, "burst_bubbles": f.burst_bubbles,
+               "burst_particles": f.burst_particles, "wall": f.wall}
+        for term in self.terms:
+            out.update(term.frame_stats(state))
+            f.wall.update({f"{term.name}.{k}": v for k, v in term.timings().items()})
+        return out

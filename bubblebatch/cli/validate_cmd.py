@@ -21,4 +21,15 @@ def command(shot_file, overrides):
                f"{len(shot.cfg['emitters'])} emitter(s), output {shot.cfg['output']['dir']}")
     click.echo("stage plan:")
     for e in stage_plan(shot.cfg):
-        click.echo(f"  {'run ' if e.runs else 'skip'}  {e.stage:<10} {e.why}")
+        if e.kind == "stage":
+            click.echo(f"  {'run ' if e.runs else 'skip'}  {e.stage:<10} {e.why}")
+        else:  # the bubble stage's force terms
+            click.echo(f"    {'term' if e.runs else 'skip'}  {e.stage:<10} {e.why}")
+    if shot.cfg["targets"]:
+        from ..control.report import target_lines
+
+        lines, warnings = target_lines(shot.cfg)
+        for line in lines:
+            click.echo(line)
+        for w in warnings:
+            click.echo(f"warning: {shot_file}: {w}", err=True)

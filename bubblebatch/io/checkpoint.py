@@ -1,8 +1,10 @@
 """HDF5 checkpoints: everything needed to continue a run, written atomically and verified on read.
 
 Layout: root attributes (format, schema version, bubblebatch version, the shot's TOML verbatim, its
-overrides and hash, a SHA-256 of the state); /clock, /counters and /emitters as attributes;
-/particles/<field> and /water/<name> as datasets.
+overrides and hash, a SHA-256 of the state, the clock, counters and emitters as JSON);
+/particles/<field> datasets; /stage_state/<owner>/<name> datasets, one group per owner of
+``SimState.stage_state`` (the grid water, a control term), written, digested and read by one path.
+Only the current schema is read: an older checkpoint is refused with the version that wrote it.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from ..shot.errors import UserError
 from .atomic import atomic_path
 
 FORMAT = "bubblebatch-checkpoint"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: generic stage state (/stage_state), shot hash over mesh contents
 _NAME = re.compile(r"^ckpt\.(\d{6})\.(\d{9})\.h5$")
 
 
@@ -43,9 +45,15 @@ def state_digest(state: SimState) -> str:
     for k in FIELDS:
         h.update(k.encode())
         h.update(np.ascontiguousarray(state.particles.arrays[k]).tobytes())
-    for k in sorted(state.water):
-        h.update(k.encode())
-        h.update(np.ascontiguousarray(state.water[k]).tobytes())
+    for owner in sorted(state.stage_state):
+        arrays = state.stage_state[owner]
+        if not arrays:
+            continue  # an owner with nothing kept is the same state as no owner
+        h.update(b"\0" + owner.encode() + b"\0")
+        for k in sorted(arrays):
+            a = np.ascontiguousarray(arrays[k])
+            h.update(k.encode() + b"\0" + str(a.dtype).encode() + str(a.shape).encode())
+            h.update(a.tobytes())
     return h.hexdigest()
 
 
@@ -72,10 +80,14 @@ def write_checkpoint(directory: Path, state: SimState, shot, compression: str | 
             for k in FIELDS:
                 a = state.particles.arrays[k]
                 g.create_dataset(k, data=a, compression=comp if a.size else None)
-            wg = f.create_group("water")
-            for k in sorted(state.water):
-                a = np.asarray(state.water[k])
-                wg.create_dataset(k, data=a, compression=comp if a.ndim and a.size else None)
+            sg = f.create_group("stage_state")
+            for owner in sorted(state.stage_state):
+                if not state.stage_state[owner]:
+                    continue
+                og = sg.create_group(owner)
+                for k, a in sorted(state.stage_state[owner].items()):
+                    a = np.asarray(a)
+                    og.create_dataset(k, data=a, compression=comp if a.ndim and a.size else None)
             f.attrs["state_sha256"] = state_digest(state)
     return path
 
@@ -87,19 +99,22 @@ def read_checkpoint(path: Path) -> tuple[SimState, dict]:
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
             if attrs.get("format") != FORMAT:
                 raise CheckpointError(f"{path}: not a bubblebatch checkpoint (format {attrs.get('format')!r})")
-            if int(attrs.get("schema_version", -1)) > SCHEMA_VERSION:
-                raise CheckpointError(f"{path}: checkpoint schema {attrs['schema_version']} is newer than this "
-                                      f"bubblebatch ({SCHEMA_VERSION})")
+            version = int(attrs.get("schema_version", -1))
+            if version != SCHEMA_VERSION:
+                raise CheckpointError(
+                    f"{path}: checkpoint schema {version} (written by bubblebatch "
+                    f"{attrs.get('bubblebatch_version', '?')}) is {'newer' if version > SCHEMA_VERSION else 'older'} "
+                    f"than this bubblebatch {__version__} reads (schema {SCHEMA_VERSION}); rerun the shot with it")
             sc = json.loads(attrs["scalars"])
             particles = AirParticles({k: f["particles"][k][()] for k in FIELDS})
-            water = {k: f["water"][k][()] for k in f["water"]}
+            stage_state = {owner: {k: g[k][()] for k in g} for owner, g in f["stage_state"].items()}
     except CheckpointError:
         raise
     except (OSError, KeyError, ValueError, json.JSONDecodeError) as err:
         raise CheckpointError(f"{path}: unreadable or truncated checkpoint ({err.__class__.__name__}: {err})") from None
     state = SimState(clock=Clock(**sc["clock"]), particles=particles, next_pid=sc["next_pid"],
                      next_bubble=sc["next_bubble"], emitters=[EmitterState(**e) for e in sc["emitters"]],
-                     counters=Counters(**sc["counters"]), water=water)
+                     counters=Counters(**sc["counters"]), stage_state=stage_state)
     if state_digest(state) != attrs.get("state_sha256"):
         raise CheckpointError(f"{path}: corrupt checkpoint (state checksum does not match)")
     return state, attrs

@@ -23,7 +23,7 @@ class Stage(Protocol):
     def step(self, state: SimState, dt: float) -> None:
         """Advance ``state`` by ``dt`` seconds (the clock itself is advanced by the run loop)."""
 
-    def frame_stats(self) -> dict:
+    def frame_stats(self, state: SimState) -> dict:
         """Numbers for this frame's ``stats.jsonl`` line; the stage resets its counters afterwards."""
 
 

@@ -44,5 +44,29 @@ class SimState:
     next_bubble: int = 0
     emitters: list[EmitterState] = field(default_factory=list)
     counters: Counters = field(default_factory=Counters)
-    # Grid water state (bubblebatch.water): name -> array, checkpointed as is; empty for still water.
-    water: dict[str, Any] = field(default_factory=dict)
+    # What stages and force terms keep across substeps: owner -> {array name -> array}, checkpointed and
+    # digested as is. The grid water is "water" (empty for still water); a control term keeps its
+    # bookkeeping under its own name.
+    stage_state: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def water(self) -> dict[str, Any]:
+        """The grid water's arrays (bubblebatch.water), an empty dict for still water."""
+        return self.stage_state.get("water", {})
+
+    @water.setter
+    def water(self, arrays: dict[str, Any]) -> None:
+        self.stage_state["water"] = arrays
+
+
+def next_substep(limit: float, remaining: float) -> tuple[float, bool]:
+    """The next substep toward a boundary ``remaining`` seconds away under a stability ``limit`` (s).
+
+    The whole rest when the limit allows it; half the rest when the limit is above that half (two even
+    steps instead of one big and one sliver); else the limit. Returns (dt, lands on the boundary).
+    """
+    if limit >= remaining * (1.0 - 1e-9):
+        return remaining, True
+    if limit > 0.5 * remaining:
+        return 0.5 * remaining, False
+    return limit, False

@@ -43,12 +43,30 @@ def config_hash(cfg: dict) -> str:
 
     Left out: the run directory (output.dir), so that a run moved to another folder still resumes, and
     shot.frame_end, since running a shot further is the same simulation (``resume --frames :END``).
+    Added: the SHA-256 of every file the shot reads (meshes, fonts), so an edited mesh is a different shot.
     """
     c = copy.deepcopy(cfg)
     c["output"].pop("dir", None)
     c["shot"].pop("frame_end", None)
+    c["files_sha256"] = {p: _file_sha256(p) for p in shot_files(cfg)}
     blob = json.dumps(c, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def shot_files(cfg: dict) -> list[str]:
+    """Every file a resolved shot reads: water meshes and colliders, emitter and target meshes, fonts."""
+    files = list(cfg["water"]["meshes"]) + list(cfg["water"]["colliders"])
+    files += [e["mesh"] for e in cfg["emitters"] if e.get("mesh")]
+    files += [t[k] for t in cfg["targets"] for k in ("mesh", "font") if t.get(k)]
+    return sorted(set(files))
+
+
+def _file_sha256(path: str) -> str:
+    try:
+        with open(path, "rb") as f:
+            return hashlib.file_digest(f, "sha256").hexdigest()
+    except OSError:
+        return "unreadable"
 
 
 _OVERRIDE = re.compile(r"^([A-Za-z_]+)(?:\[(\d+)\]|\.(\d+))?\.([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)

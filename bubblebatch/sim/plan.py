@@ -1,12 +1,13 @@
-"""The stage plan: which stages a shot needs, which it skips and why.
+"""The stage plan: which stages and bubble force terms a shot needs, which it skips and why.
 
-A stage the shot does not need is neither built nor imported, so its kernels are never compiled.
+A stage or term the shot does not need is neither built nor imported, so its kernels are never compiled.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..bubbles.terms import term_plan
 from ..model.colliders import Colliders
 from ..model.water_field import StillWater, WaterField
 
@@ -16,6 +17,7 @@ class PlanEntry:
     stage: str
     runs: bool
     why: str
+    kind: str = "stage"  # "stage", or "term": a force term of the bubble stage (bubblebatch.bubbles.terms)
 
 
 def stage_plan(cfg: dict) -> list[PlanEntry]:
@@ -23,9 +25,7 @@ def stage_plan(cfg: dict) -> list[PlanEntry]:
     emitting = [e for e in cfg["emitters"] if e["rate"] > 0]
     plan = []
     if emitting:
-        plan.append(PlanEntry("bubbles", True, f"{len(emitting)} emitter(s): emit, SPH pressure eq. (3) + cohesion, "
-                                              f"buoyancy, {b['drag']} drag on the "
-                                              f"{b['drag_distribution'].replace('_', ' ')}, burst"
+        plan.append(PlanEntry("bubbles", True, f"{len(emitting)} emitter(s): emit, integrate, burst"
                                               + (", slide along the colliders" if w["colliders"] else "")))
     else:
         plan.append(PlanEntry("bubbles", False, "no emitter with a rate above 0"))
@@ -47,18 +47,14 @@ def stage_plan(cfg: dict) -> list[PlanEntry]:
         why = "water.dynamics = off" if w["dynamics"] == "off" else "nothing moves it"
         plan.append(PlanEntry("water", False, "water at rest (" + (", ".join(surface) or "no water") +
                               f"): {why}, so no grid solve"))
-    vort = b["vorticity"] > 0 and bool(emitting)
-    plan.append(PlanEntry("vorticity", vort, f"SPH vorticity confinement, epsilon = {b['vorticity']:g} 1/s" if vort
-                          else "bubbles.vorticity = 0" if b["vorticity"] == 0 else "no bubbles"))
-    plan.append(PlanEntry("targets", False, "no [[targets]]" if not cfg["targets"] else
-                          "target-shape control is not in this version yet: [[targets]] are ignored"))
-    plan.append(PlanEntry("curves", False, "no [[curves]]" if not cfg["curves"] else
-                          "curve control is not in this version yet: [[curves]] are ignored"))
+    for name, runs, why in term_plan(cfg):
+        plan.append(PlanEntry(name, runs and bool(emitting), why if emitting or not runs else "no bubbles",
+                              kind="term"))
     return plan
 
 
-def plan_warnings(plan: list[PlanEntry]) -> list[str]:
-    return [f"{e.stage}: {e.why}" for e in plan if "not in this version" in e.why]
+def planned_terms(plan: list[PlanEntry]) -> list[str]:
+    return [e.stage for e in plan if e.kind == "term" and e.runs]
 
 
 def water_field(cfg: dict) -> WaterField:
@@ -69,7 +65,7 @@ def water_field(cfg: dict) -> WaterField:
 def build_stages(cfg: dict, plan: list[PlanEntry], state) -> list:
     """The planned stages, water first (the bubbles read its velocity and surface)."""
     stages = []
-    runs = {e.stage for e in plan if e.runs}
+    runs = {e.stage for e in plan if e.runs and e.kind == "stage"}
     water: WaterField = water_field(cfg)
     colliders = Colliders.from_shot(cfg)  # once, for both stages
     if "water" in runs:
@@ -80,7 +76,7 @@ def build_stages(cfg: dict, plan: list[PlanEntry], state) -> list:
     if "bubbles" in runs:
         from ..bubbles.stage import BubbleStage
 
-        bubbles = BubbleStage(cfg, water, subcycle="water" in runs, colliders=colliders)
+        bubbles = BubbleStage(cfg, water, subcycle="water" in runs, colliders=colliders, terms=planned_terms(plan))
         stages.append(bubbles)
         if "water" in runs and cfg["bubbles"]["two_way"]:
             water.coupling_source = bubbles

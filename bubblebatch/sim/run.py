@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import checkpoint, rundir
-from ..model.state import Clock, SimState
+from ..model.state import Clock, SimState, next_substep
 from ..bubbles.emit import new_emitter_states
 from .outputs import FrameWriter
 from .plan import build_stages, stage_plan
@@ -125,12 +125,7 @@ class Simulation:
                     dt = min([s.max_dt(st) for s in self.stages], default=math.inf)
                     remaining = t_end - st.clock.time
                     left = max(solver["min_substeps"] - st.clock.frame_substeps, 1)
-                    dt = min(dt, remaining / left)
-                    last = dt >= remaining * (1.0 - 1e-9)
-                    if not last and dt > 0.5 * remaining:
-                        dt = 0.5 * remaining  # two even steps instead of one big and one sliver
-                    if last:
-                        dt = remaining
+                    dt, last = next_substep(min(dt, remaining / left), remaining)
                     for s in self.stages:
                         s.step(st, dt)
                     st.clock.time = t_end if last else st.clock.time + dt
@@ -158,7 +153,7 @@ class Simulation:
                           "emitted_particles": st.counters.emitted_particles,
                           "burst_particles_total": st.counters.burst_particles}
                 for s in self.stages:
-                    fs = s.frame_stats()
+                    fs = s.frame_stats(st)
                     wall.update({f"{s.name}.{k}": round(v, 6) for k, v in fs.pop("wall", {}).items()})
                     record.update(fs)
                 if frame % every == 0 or frame == frame_end:

@@ -9,7 +9,6 @@ from ..io import checkpoint, rundir
 from ..io.cache import cache_path
 from ..shot.errors import UserError
 from ..shot.load import parse_shot_text, toml_string
-from .plan import plan_warnings, stage_plan
 from .progress import Progress
 from .run import RunResult, Simulation, initial_state
 
@@ -20,8 +19,11 @@ def start_run(shot, *, overwrite: bool, progress: Progress | None = None) -> Run
     run_dir = Path(shot.cfg["output"]["dir"])
     rundir.prepare_run_dir(run_dir, overwrite)
     rundir.write_run_files(run_dir, shot)
-    for w in plan_warnings(stage_plan(shot.cfg)):
-        log.warning(w)
+    if shot.cfg["targets"]:
+        from ..control.report import target_lines
+
+        for w in target_lines(shot.cfg)[1]:
+            log.warning("%s: %s", shot.path, w)
     sim = Simulation(shot, run_dir, initial_state(shot.cfg), progress=progress)
     stats = rundir.StatsLog(run_dir / "stats.jsonl")
     sim.writer.write(sim.state)  # the initial state is frame_start

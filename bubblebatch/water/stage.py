@@ -88,7 +88,7 @@ class WaterStage:
         return ({"phi": np.array(self.solver.phi), "cell_velocity": self.solver.cell_velocity()},
                 {"grid_origin": list(s.domain_min), "grid_dx": s.dx})
 
-    def frame_stats(self) -> dict:
+    def frame_stats(self, state: SimState) -> dict:
         st = self.solver.last_stats()
         its = self._iterations
         out = {"water": {"pressure_iterations_max": max(its) if its else 0,

@@ -334,7 +334,7 @@ fill_level = 0.04
     for _ in range(3):
         stage.step(state, stage.max_dt(state))
     assert calls == []
-    stats = stage.frame_stats()["water"]
+    stats = stage.frame_stats(state)["water"]
     assert len(calls) == 1 and stats["water_volume"] > 0 and stats["pressure_iterations_max"] >= 0
 
 
