@@ -15,7 +15,7 @@ REQUIRED = object()  # sentinel default: the key must be given
 @dataclass(frozen=True)
 class Key:
     name: str
-    type: str  # float | int | str | bool | vec3 | path | paths | strs | vec3s | vec4s | boxes
+    type: str  # float | int | str | bool | vec3 | path | paths | strs | vec3s | vec4s | boxes | vec3_keys | float_keys
     default: Any
     unit: str
     doc: str
@@ -147,27 +147,52 @@ SECTIONS: tuple[Section, ...] = (
         _k("frame_start", "int", None, "frame", "first frame the emitter runs (default: the shot's)", optional=True),
         _k("frame_end", "int", None, "frame", "last frame the emitter runs (default: the shot's)", optional=True),
     ), array=True),
-    Section("targets", "Target shapes bubbles gather into (Kim et al. 2012 §4.1): one [[targets]] table each.", (
-        _k("name", "str", "", "", "label used in logs"),
-        _k("mesh", "path", None, "", "closed mesh of the target shape", optional=True),
-        _k("text", "str", None, "", "a word to spell instead of a mesh", optional=True),
-        _k("position", "vec3", [0.0, 0.0, 0.0], "m", "where the target's origin is placed"),
-        _k("scale", "float", 1.0, "", "uniform scale applied to the target", lo=0, lo_open=True, hi=1e6),
+    Section("targets", "Target shapes bubbles gather into (Kim et al. 2012 §4.1, eqs. 4-6): one [[targets]] table "
+            "each. position, rotation and scale take a constant or keyframes [[frame, value], ...], linearly "
+            "interpolated and held beyond the first and last key.", (
+        _k("name", "str", "", "", "label used in logs and stats (default: target<index>)"),
+        _k("mesh", "path", None, "", "closed mesh of the target shape (any format trimesh reads)", optional=True),
+        _k("text", "str", None, "", "a word to spell instead of a mesh (glyphs extruded along z, baseline on x)",
+           optional=True),
+        _k("font", "path", None, "", "font file for text (default: DejaVu Sans Bold, shipped with matplotlib)",
+           optional=True),
+        _k("text_height", "float", 0.03, "m", "height of a capital letter of the text", lo=0, lo_open=True, hi=100),
+        _k("text_depth", "float", 0.01, "m", "thickness of the extruded text", lo=0, lo_open=True, hi=100),
+        _k("position", "vec3_keys", [0.0, 0.0, 0.0], "m", "where the target's origin is placed"),
+        _k("rotation", "vec3_keys", [0.0, 0.0, 0.0], "deg", "rotation about x, then y, then z (degrees), about "
+           "the target's origin"),
+        _k("scale", "float_keys", 1.0, "", "uniform scale applied to the target (> 0)"),
         _k("frame_start", "int", None, "frame", "first frame the target pulls (default: the shot's)", optional=True),
-        _k("frame_end", "int", None, "frame", "last frame the target pulls, then bubbles let go", optional=True),
-        _k("k_ctl", "float", 50.0, "1/m", "k_ctl of eq. (5): alpha = k_ctl phi outside the shape", lo=0, hi=1e6),
-        _k("attraction", "float", 1.0, "N/kg", "scale of the control-particle attraction, eq. (6)", lo=0, hi=1e6),
-        _k("kernel_radius", "float", 0.01, "m", "h of eq. (6): reach of one control particle", lo=0, lo_open=True,
+        _k("frame_end", "int", None, "frame", "last frame the target pulls at full strength, then it ramps out and "
+           "the bubbles are let go (default: the shot's)", optional=True),
+        _k("ramp_in", "float", 6.0, "frames", "frames over which the pull rises smoothly from 0 after frame_start",
+           lo=0, hi=1e6),
+        _k("ramp_out", "float", 6.0, "frames", "frames over which the pull falls smoothly to 0 after frame_end",
+           lo=0, hi=1e6),
+        _k("strength", "float", 60.0, "N/kg", "acceleration scale of the whole control force f_ctl, eq. (4); "
+           "buoyancy with added mass 0.5 is about 2 g = 19.6", lo=0, hi=1e6),
+        _k("k_ctl", "float", 50.0, "1/m", "k_ctl of eq. (5): alpha = k_ctl phi outside the shape, clamped to [0, 1]",
+           lo=0, hi=1e6),
+        _k("attraction", "float", 4.0, "", "weight of the control-particle attraction f_a of eq. (6) within f_ctl",
+           lo=0, hi=1e6),
+        _k("kernel_radius", "float", 0.006, "m", "h of eq. (6): reach of one control particle", lo=0, lo_open=True,
            hi=10),
-        _k("control_spacing", "float", 0.002, "m", "spacing of control particles sampled inside the target",
-           lo=0, lo_open=True, hi=10),
+        _k("control_spacing", "float", 0.002, "m", "spacing of the control particles sampled inside the target "
+           "(a jittered lattice from the shot's seed)", lo=0, lo_open=True, hi=10),
+        _k("sdf_voxel_size", "float", None, "m", "cell edge of the target's signed distance grid (default: "
+           "control_spacing / 2)", optional=True, lo=1e-6, hi=10),
     ), array=True),
     Section("curves", "Curves bubbles follow (Kim et al. 2012 §4.3, eq. 9): one [[curves]] table each.", (
-        _k("name", "str", "", "", "label used in logs"),
-        _k("points", "vec3s", REQUIRED, "m", "control points of the curve f(t), at least two"),
-        _k("mu", "float", 1.0, "N/kg", "mu of eq. (9): strength of the pull along the curve", lo=0, hi=1e6),
-        _k("radius", "float", 0.05, "m", "bubbles within this distance of the curve follow it", lo=0, lo_open=True,
-           hi=100),
+        _k("name", "str", "", "", "label used in logs and stats (default: curve<index>)"),
+        _k("points", "vec3s", REQUIRED, "m", "control points of the curve f(t), at least two, none repeated"),
+        _k("closed", "bool", False, "", "the curve is a loop through its points back to the first"),
+        _k("direction", "str", "along", "", "which way bubbles travel: along the point order or against it",
+           choices=("along", "against")),
+        _k("mu", "float", 30.0, "N/kg", "mu of eq. (9): the acceleration along the curve", lo=0, hi=1e6),
+        _k("suction", "float", 400.0, "1/s^2", "pull of a captured bubble back onto its own parallel curve: "
+           "acceleration suction x distance, critically damped", lo=0, hi=1e8),
+        _k("radius", "float", 0.02, "m", "a bubble whose centre comes within this distance of the curve is captured",
+           lo=0, lo_open=True, hi=100),
         _k("frame_start", "int", None, "frame", "first frame the curve acts (default: the shot's)", optional=True),
         _k("frame_end", "int", None, "frame", "last frame the curve acts (default: the shot's)", optional=True),
     ), array=True),

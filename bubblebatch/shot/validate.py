@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .schema import REQUIRED, SECTION_BY_NAME, SECTIONS, Key, Section
 
 # Estimated peak bytes per water-grid cell once the water solver runs: the state (velocities, φ,
@@ -83,6 +85,8 @@ def _check_value(key: Key, value: Any) -> tuple[Any, str | None]:
         for b in value:
             if any(lo >= hi for lo, hi in zip(*b)):
                 return value, "each box's minimum corner must be below its maximum corner"
+    elif t in ("vec3_keys", "float_keys"):
+        return _check_keys(t, value)
     elif t == "strs":
         if not (isinstance(value, list) and all(isinstance(s, str) for s in value)):
             return value, "must be a list of strings"
@@ -99,6 +103,32 @@ def _check_value(key: Key, value: Any) -> tuple[Any, str | None]:
         if key.hi is not None and (value > key.hi or (key.hi_open and value == key.hi)):
             return value, f"must be {'<' if key.hi_open else '≤'} {key.hi:g}"
     return value, None
+
+
+def _check_keys(t: str, value: Any) -> tuple[Any, str | None]:
+    """A constant (three numbers, or one) or keyframes [[frame, value], ...] with increasing frames."""
+    vec = t == "vec3_keys"
+
+    def one(v):
+        if vec:
+            ok = isinstance(v, list) and len(v) == 3 and all(_is_number(c) and math.isfinite(c) for c in v)
+            return [float(c) for c in v] if ok else None
+        return float(v) if _is_number(v) and math.isfinite(v) else None
+
+    const = one(value)
+    if const is not None:
+        return const, None
+    what = "[x, y, z]" if vec else "a number"
+    if not (isinstance(value, list) and value and all(isinstance(k, list) and len(k) == 2 for k in value)):
+        return value, f"must be {what} or keyframes [[frame, {what}], ...]"
+    keys = []
+    for frame, v in value:
+        if not _is_number(frame) or not math.isfinite(frame) or one(v) is None:
+            return value, f"each keyframe must be [frame, {what}] with finite numbers"
+        keys.append([float(frame), one(v)])
+    if any(b[0] <= a[0] for a, b in zip(keys, keys[1:])):
+        return value, "keyframes must be in strictly increasing frame order"
+    return keys, None
 
 
 def _did_you_mean(name: str, options) -> str:
@@ -164,20 +194,76 @@ def _resolve(shot_dir: Path, value: str) -> str:
 
 
 def _closed_mesh_problem(path: str) -> str | None:
-    """Why ``path`` is not a closed triangle mesh the water solver can use, or None."""
-    if not Path(path).is_file():
-        return "file not found"
-    import trimesh  # only shots with water meshes or colliders pay for the import
+    """Why ``path`` is not a closed triangle mesh, or None (trimesh is imported only for shots with meshes)."""
+    from ..geometry.meshes import file_mesh_problem
 
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as e:  # trimesh raises many types for unreadable files
-        return f"cannot read it as a mesh ({type(e).__name__}: {e})"
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        return "holds no triangles"
-    if not mesh.is_watertight:
-        return "not a closed (watertight) mesh, so it has no inside"
-    return None
+    return file_mesh_problem(path)
+
+
+def _check_target(where: str, t: dict, shot_dir: Path, lo, hi, problems: list[str]) -> None:
+    """Shape, font, keyframes and placement of one [[targets]] table."""
+    if (t["mesh"] is None) == (t["text"] is None):
+        problems.append(f"{where}.mesh: give exactly one of mesh or text (got mesh={t['mesh']!r}, "
+                        f"text={t['text']!r})")
+        return
+    for key in ("scale",):
+        vals = t[key] if isinstance(t[key], list) else [[0, t[key]]]
+        if any(v <= 0 for _, v in vals):
+            problems.append(f"{where}.{key}: must be > 0 (got {_show(t[key])})")
+            return
+    mesh = None
+    if t["mesh"] is not None:
+        t["mesh"] = _resolve(shot_dir, t["mesh"])
+        why = _closed_mesh_problem(t["mesh"])
+        if why:
+            problems.append(f"{where}.mesh: {why} (got {t['mesh']})")
+            return
+        from ..geometry.meshes import load_mesh
+
+        mesh = load_mesh(t["mesh"])
+    else:
+        from ..geometry import text as gtext
+
+        if not t["text"].strip():
+            problems.append(f"{where}.text: must hold at least one visible character (got {t['text']!r})")
+            return
+        t["font"] = _resolve(shot_dir, t["font"]) if t["font"] is not None else gtext.default_font()
+        why = gtext.validate_font(t["font"])
+        if why:
+            problems.append(f"{where}.font: {why} (got {t['font']})")
+            return
+        try:
+            mesh = gtext.text_mesh(t["text"], t["font"], t["text_height"], t["text_depth"])
+        except ValueError as err:
+            problems.append(f"{where}.text: {err} (got {t['text']!r})")
+            return
+    from ..geometry.placement import Animation, placed_bounds
+
+    for frame, a, b in placed_bounds(mesh.bounds, Animation.from_spec(t)):
+        if not (_inside(a, lo, hi) and _inside(b, lo, hi)):
+            at = "" if frame == 0.0 and not isinstance(t["position"][0], list) else f" at frame {frame:g}"
+            problems.append(f"{where}.position: the placed target{at} spans {np.round(a, 4).tolist()}.."
+                            f"{np.round(b, 4).tolist()}, outside the domain {lo}..{hi}")
+            return
+
+
+def _check_curve(where: str, c: dict, problems: list[str]) -> None:
+    pts = c["points"]
+    if pts is None:
+        return
+    if len(pts) < 2:
+        problems.append(f"{where}.points: needs at least two points (got {len(pts)})")
+        return
+    p = np.asarray(pts, float)
+    if not np.isfinite(p).all():
+        problems.append(f"{where}.points: must be finite (got {_show(pts)})")
+        return
+    seg = np.linalg.norm(np.diff(np.vstack([p, p[:1]]) if c["closed"] else p, axis=0), axis=1)
+    if (seg <= 1e-9 * max(1.0, float(np.abs(p).max()))).any():
+        k = int(np.argmax(seg <= 1e-9 * max(1.0, float(np.abs(p).max()))))
+        problems.append(f"{where}.points: points {k} and {(k + 1) % len(p)} coincide (got {_show(pts[k])})")
+    elif c["closed"] and len(p) < 3:
+        problems.append(f"{where}.closed: a closed curve needs at least three points (got {len(p)})")
 
 
 def _check_relations(cfg: dict, shot_dir: Path, problems: list[str]) -> None:
@@ -256,19 +342,16 @@ def _check_relations(cfg: dict, shot_dir: Path, problems: list[str]) -> None:
                             f"(got {e['diameter_max_mm']:g})")
     for i, t in enumerate(cfg["targets"]):
         where = f"targets[{i}]"
+        if not t["name"]:
+            t["name"] = f"target{i}"
         frame_window(where, t)
-        if (t["mesh"] is None) == (t["text"] is None):
-            problems.append(f"{where}.mesh: give exactly one of mesh or text (got mesh={t['mesh']!r}, "
-                            f"text={t['text']!r})")
-        if t["mesh"] is not None:
-            t["mesh"] = _resolve(shot_dir, t["mesh"])
-            if not Path(t["mesh"]).is_file():
-                problems.append(f"{where}.mesh: file not found (got {t['mesh']})")
+        _check_target(where, t, shot_dir, lo, hi, problems)
     for i, c in enumerate(cfg["curves"]):
         where = f"curves[{i}]"
+        if not c["name"]:
+            c["name"] = f"curve{i}"
         frame_window(where, c)
-        if c["points"] is not None and len(c["points"]) < 2:
-            problems.append(f"{where}.points: needs at least two points (got {len(c['points'])})")
+        _check_curve(where, c, problems)
     out = cfg["output"]
     out["dir"] = _resolve(shot_dir, out["dir"] if out["dir"] is not None else f"runs/{shot['name']}")
     if out["voxel_size"] is None:
