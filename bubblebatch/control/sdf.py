@@ -1,12 +1,14 @@
-"""φ_shape: a target's signed distance (m, negative inside) on a grid in the target's own coordinates.
+"""φ_shape: a target's signed distance (m, negative inside) and nearest surface points, in the target's
+own coordinates.
 
-The grid covers the mesh's bounds plus a margin. Within ``margin + 2`` cells of the surface φ is the
-mesh's exact distance (``geometry.shapes.mesh_sdf``: OpenVDB's mesh-to-level-set, or the Numba band
-where OpenVDB is missing); the rest of the grid (deep inside, or the far corners of the box) takes the
-nearest band cell's value plus the distance to it (an upper bound, exact along a normal). The unit
-gradient n = ∇φ/|∇φ| is kept at the cell centres (central differences) and sampled trilinearly.
-Beyond the grid, a point p takes φ(q) + |p - q| and n = (p - q)/|p - q| at q, the nearest point of the
-grid's box, so the control pulls toward the target from anywhere in the domain.
+A grid covers the mesh's bounds plus a margin. Its cells keep the sign of φ (the mesh's level set,
+``geometry.shapes.mesh_sdf``: OpenVDB's mesh-to-level-set, or the Numba band where OpenVDB is missing,
+clipped to its band) and the index of the triangle nearest their centres (``geometry.closest``). At a
+point p, q is the nearest of the exact closest points on the triangles of the 2 x 2 x 2 cells around
+p; then |φ(p)| = |p - q|, its sign is that of the trilinear φ, and the unit gradient is
+n = sign (p - q)/|p - q|. So the pull -n points at the nearest surface point itself, also across
+medial surfaces (where a gradient on a grid would blend two directions). Beyond the grid, the border
+cells' triangles stand in, so the control pulls toward the target from anywhere in the domain.
 """
 
 from __future__ import annotations
@@ -17,96 +19,87 @@ from dataclasses import dataclass
 import numpy as np
 from numba import prange
 
+from ..geometry.closest import closest_points, closest_triangles
 from ..jit import kernel
+
+SIGN_BAND_CELLS = 3.0  # the level set that gives φ its sign is exact this far from the surface
 
 
 @dataclass(frozen=True)
 class ShapeField:
-    phi: np.ndarray      # (nx, ny, nz) signed distance at the cell centres, m (local units)
-    normal: np.ndarray   # (nx, ny, nz, 3) unit gradient at the cell centres
+    phi: np.ndarray      # (nx, ny, nz) level set at the cell centres (m, local units), clipped to its band
+    tri: np.ndarray      # (nx, ny, nz) int32 index of the triangle nearest each cell centre
+    tris: np.ndarray     # (m, 3, 3) the mesh's triangles (local, m)
     origin: np.ndarray   # (3,) corner of the grid, m
     dx: float            # cell edge, m
 
     @classmethod
     def from_mesh(cls, mesh, dx: float, margin: float, backend: str = "auto") -> "ShapeField":
-        from scipy import ndimage
-
         from ..geometry.shapes import mesh_sdf
 
         lo, hi = np.asarray(mesh.bounds[0], float), np.asarray(mesh.bounds[1], float)
         pad = margin + 2.0 * dx
         origin = lo - pad
         shape = tuple(int(math.ceil((hi[a] - lo[a] + 2 * pad) / dx)) for a in range(3))
-        band = margin / dx + 2.0
-        phi = mesh_sdf(mesh, shape, origin, dx, backend=backend, band_cells=band)
-        known = np.isfinite(phi) & (np.abs(phi) < band * dx * (1 - 1e-6))
-        if not known.all():
-            inside = phi < 0
-            dist, idx = ndimage.distance_transform_edt(~known, return_indices=True)
-            near = phi[tuple(idx)]
-            far = np.where(inside, near - dist * dx, near + dist * dx)
-            phi = np.where(known, phi, far)
-        g = np.stack(np.gradient(phi, dx), axis=-1)
-        norm = np.sqrt((g * g).sum(-1, keepdims=True))
-        normal = np.where(norm > 1e-12, g / np.where(norm > 1e-12, norm, 1.0), 0.0)
-        return cls(np.ascontiguousarray(phi), np.ascontiguousarray(normal), origin, float(dx))
+        cap = (SIGN_BAND_CELLS + 1.0) * dx
+        phi = np.clip(mesh_sdf(mesh, shape, origin, dx, backend=backend, band_cells=SIGN_BAND_CELLS), -cap, cap)
+        tris = np.ascontiguousarray(np.asarray(mesh.triangles, np.float64))
+        tri = closest_triangles(tris, origin, dx, shape)
+        return cls(np.ascontiguousarray(phi), tri, tris, origin, float(dx))
 
     def sample(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """φ (n,) and the unit normal (n, 3) at local points (n, 3)."""
+        """φ (n,) and the unit gradient (n, 3) at local points (n, 3)."""
         n = len(points)
         phi, nrm = np.empty(n), np.empty((n, 3))
         if n:
-            _sample(np.ascontiguousarray(points, np.float64), self.phi, self.normal, self.origin, self.dx, phi, nrm)
+            pts = np.ascontiguousarray(points, np.float64)
+            q = np.empty((n, 3))
+            closest_points(pts, self.tris, self.tri, self.origin, self.dx, q)
+            _signed(pts, q, self.phi, self.origin, self.dx, phi, nrm)
         return phi, nrm
+
+    def closest(self, points: np.ndarray) -> np.ndarray:
+        """The nearest surface point (n, 3) of each local point."""
+        q = np.empty((len(points), 3))
+        if len(points):
+            closest_points(np.ascontiguousarray(points, np.float64), self.tris, self.tri, self.origin, self.dx, q)
+        return q
 
 
 @kernel(parallel="auto")
-def _sample(p, phi, normal, origin, dx, out_phi, out_n):
-    """Trilinear φ and normal at cell-centred samples; beyond the box, φ(q) + |p - q| toward q."""
+def _signed(p, q, phi, origin, dx, out_phi, out_n):
+    """|p - q| signed by the trilinear level set (+ beyond the grid), and n = sign (p - q)/|p - q|."""
     nx, ny, nz = phi.shape
     for s in prange(p.shape[0]):
-        f = np.empty(3)
-        i0 = np.empty(3, np.int64)
-        q = np.empty(3)
-        out2 = 0.0
-        shp = (nx, ny, nz)
-        for a in range(3):
-            u = (p[s, a] - origin[a]) / dx - 0.5  # index coordinate of the cell centres
-            hi = shp[a] - 1.0
-            uc = min(max(u, 0.0), hi)
-            q[a] = origin[a] + (uc + 0.5) * dx
-            d = p[s, a] - q[a]
-            out2 += d * d
-            i = min(int(math.floor(uc)), shp[a] - 2) if shp[a] > 1 else 0
-            i0[a] = i
-            f[a] = uc - i if shp[a] > 1 else 0.0
-        v = 0.0
-        g0 = 0.0
-        g1 = 0.0
-        g2 = 0.0
-        for c in range(8):
-            di, dj, dk = c & 1, (c >> 1) & 1, (c >> 2) & 1
-            w = (f[0] if di else 1.0 - f[0]) * (f[1] if dj else 1.0 - f[1]) * (f[2] if dk else 1.0 - f[2])
-            if w == 0.0:
-                continue
-            ii = min(i0[0] + di, nx - 1)
-            jj = min(i0[1] + dj, ny - 1)
-            kk = min(i0[2] + dk, nz - 1)
-            v += w * phi[ii, jj, kk]
-            g0 += w * normal[ii, jj, kk, 0]
-            g1 += w * normal[ii, jj, kk, 1]
-            g2 += w * normal[ii, jj, kk, 2]
-        if out2 > 0.0:
-            r = math.sqrt(out2)
-            out_phi[s] = v + r
-            out_n[s, 0] = (p[s, 0] - q[0]) / r
-            out_n[s, 1] = (p[s, 1] - q[1]) / r
-            out_n[s, 2] = (p[s, 2] - q[2]) / r
+        outside = False
+        u0 = (p[s, 0] - origin[0]) / dx - 0.5
+        u1 = (p[s, 1] - origin[1]) / dx - 0.5
+        u2 = (p[s, 2] - origin[2]) / dx - 0.5
+        if u0 < 0.0 or u1 < 0.0 or u2 < 0.0 or u0 > nx - 1.0 or u1 > ny - 1.0 or u2 > nz - 1.0:
+            outside = True
+        sign = 1.0
+        if not outside:
+            i = min(int(math.floor(u0)), nx - 2)
+            j = min(int(math.floor(u1)), ny - 2)
+            k = min(int(math.floor(u2)), nz - 2)
+            f0, f1, f2 = u0 - i, u1 - j, u2 - k
+            v = 0.0
+            for c in range(8):
+                di, dj, dk = c & 1, (c >> 1) & 1, (c >> 2) & 1
+                w = (f0 if di else 1.0 - f0) * (f1 if dj else 1.0 - f1) * (f2 if dk else 1.0 - f2)
+                v += w * phi[i + di, j + dj, k + dk]
+            if v < 0.0:
+                sign = -1.0
+        d0 = p[s, 0] - q[s, 0]
+        d1 = p[s, 1] - q[s, 1]
+        d2 = p[s, 2] - q[s, 2]
+        r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        out_phi[s] = sign * r
+        if r > 0.0:
+            out_n[s, 0] = sign * d0 / r
+            out_n[s, 1] = sign * d1 / r
+            out_n[s, 2] = sign * d2 / r
         else:
-            out_phi[s] = v
-            gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            if gn > 1e-12:
-                g0, g1, g2 = g0 / gn, g1 / gn, g2 / gn
-            out_n[s, 0] = g0
-            out_n[s, 1] = g1
-            out_n[s, 2] = g2
+            out_n[s, 0] = 0.0
+            out_n[s, 1] = 0.0
+            out_n[s, 2] = 0.0
