@@ -26,7 +26,7 @@ from numba import prange
 from ..bubbles.kernels import cubic_w
 from ..jit import kernel
 
-RHO_FILLED = 0.5  # air volume fraction at which a control particle's pull is halved
+RHO_FILLED = 0.25  # air volume fraction at which a control particle's pull is halved
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,10 @@
 with phi_p = phi_shape at the air particle (m), n = grad phi_shape / |grad phi_shape| (the SDF's gradient,
 ``sdf.ShapeField``) and f_a the attraction toward the control particles, eq. (6) (``attraction``).
 The paper leaves alpha unbounded; beyond 1 the attraction's weight (1 - alpha) would turn negative
-and push away, so alpha is clamped to [0, 1]. w(t) is the target's window (``keyframes.Window``):
+and push away, so alpha is clamped to [0, 1]. Beyond the paper, ``hold`` cancels that fraction of
+each particle's buoyancy where the shape holds it, weighted (1 - alpha) w(t): with buoyancy alone
+inside, air piles up under the shape's top and leaves its bottom empty, so the attraction's density
+weighting cannot spread it; ``hold = 0`` is eq. (4) alone. w(t) is the target's window (``keyframes.Window``):
 exactly 0 before its start and after its release, when the term adds nothing. The result is an
 acceleration (N/kg) on every air particle, so bubbles deform and merge into the shape.
 
@@ -57,8 +60,9 @@ class Target:
         """The shot's (fractional) frame number at time t (s since frame_start)."""
         return self.frame0 + t * self.fps
 
-    def acceleration(self, x: np.ndarray, volume: np.ndarray, t: float) -> np.ndarray:
-        """f_ctl (n, 3), m/s^2, at world positions x (the window's weight included)."""
+    def acceleration(self, x: np.ndarray, volume: np.ndarray, t: float, lift: np.ndarray | None = None) -> np.ndarray:
+        """f_ctl (n, 3), m/s^2, at world positions x (the window's weight included), plus the hold:
+        ``hold`` (1 - alpha) times minus ``lift``, each particle's buoyancy acceleration (n, 3), if given."""
         w = self.window.weight(t)
         out = np.zeros_like(x)
         if w == 0.0 or len(x) == 0:
@@ -70,7 +74,10 @@ class Target:
         alpha = np.clip(self.spec["k_ctl"] * phi, 0.0, 1.0)  # eq. (5), clamped
         fa_l, _ = self.attract.attraction(local, volume, place.scale, self.density_weighted)
         local_f = -alpha[:, None] * n_l + ((1.0 - alpha) * self.spec["attraction"])[:, None] * fa_l  # eq. (4)
-        return (self.spec["strength"] * w) * place.vectors_to_world(local_f)
+        out = (self.spec["strength"] * w) * place.vectors_to_world(local_f)
+        if lift is not None and self.spec["hold"] > 0:
+            out -= (w * self.spec["hold"] * (1.0 - alpha))[:, None] * lift
+        return out
 
 
 def control_particles(field: ShapeField, spacing: float, seed: int, index: int) -> np.ndarray:
@@ -97,12 +104,16 @@ class TargetControl(ForceTerm):
         seed = cfg["shot"]["seed"]
         self.targets = [Target(t, cfg["shot"], i, seed) for i, t in enumerate(cfg["targets"])]
         self.particle_radius = cfg["bubbles"]["particle_radius"]
+        w = cfg["water"]
+        self.buoyancy = (w["density"] - w["air_density"]) * w["gravity"]  # N/m^3: buoyancy per air volume
 
     def evaluate(self, ctx: ForceContext) -> np.ndarray:
         acc = np.zeros((ctx.n, 3))
+        lift = np.zeros((ctx.n, 3))
+        lift[:, ctx.up] = self.buoyancy * ctx.volume / ctx.inertia
         for tg in self.targets:
             if tg.window.weight(ctx.time) > 0.0:
-                acc += tg.acceleration(ctx.x, ctx.volume, ctx.time)
+                acc += tg.acceleration(ctx.x, ctx.volume, ctx.time, lift)
         return acc
 
     def frame_stats(self, state: SimState) -> dict:

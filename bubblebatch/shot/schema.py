@@ -171,7 +171,9 @@ SECTIONS: tuple[Section, ...] = (
            lo=0, hi=1e6),
         _k("strength", "float", 60.0, "N/kg", "acceleration scale of the whole control force f_ctl, eq. (4); "
            "buoyancy with added mass 0.5 is about 2 g = 19.6", lo=0, hi=1e6),
-        _k("k_ctl", "float", 50.0, "1/m", "k_ctl of eq. (5): alpha = k_ctl phi outside the shape, clamped to [0, 1]",
+        _k("hold", "float", 1.0, "", "fraction of the air's buoyancy cancelled inside the shape (weighted 1 - alpha), "
+           "so it fills evenly instead of piling up under the top; 0 = the paper's eq. (4) alone", lo=0, hi=10),
+        _k("k_ctl", "float", 400.0, "1/m", "k_ctl of eq. (5): alpha = k_ctl phi outside the shape, clamped to [0, 1]",
            lo=0, hi=1e6),
         _k("attraction", "float", 4.0, "", "weight of the control-particle attraction f_a of eq. (6) within f_ctl",
            lo=0, hi=1e6),
