@@ -30,6 +30,10 @@ def _run_lines(run: Path) -> list[str]:
             lines.append(f"  stats: {len(recs)} frame(s), {sum(r['substeps'] for r in recs)} substeps, "
                          f"{wall:.1f} s wall, last frame {recs[-1]['particles']} particles, "
                          f"max speed {max(r['max_speed'] for r in recs):.3f} m/s")
+            if any("targets" in r or "curves" in r for r in recs):
+                from ..control.metrics import summary_lines
+
+                lines += [f"  {ln}" for ln in summary_lines(recs)]
     for sub in ("vdb", "particles"):
         d = run / sub
         if d.is_dir():

@@ -49,3 +49,11 @@ def command(ctx, shot_file, out_dir, frames, overwrite, threads, overrides):
         if (Path(run_dir) / sub).is_dir():
             click.echo(f"  {what:<16} {Path(run_dir) / sub}")
     click.echo(f"  {'per-frame stats':<16} {Path(run_dir) / 'stats.jsonl'}")
+    if shot.cfg["targets"] or shot.cfg["curves"]:
+        import json
+
+        from ..control.metrics import summary_lines
+
+        stats = Path(run_dir) / "stats.jsonl"
+        for line in summary_lines([json.loads(x) for x in stats.read_text().splitlines() if x.strip()]):
+            click.echo(f"  {line}")

@@ -48,3 +48,28 @@ def target_metrics(target, x: np.ndarray, volume: np.ndarray, t: float, particle
             "chamfer_mean": round(0.5 * (float(d_air.mean()) + float(d_surf.mean())), 7),
             "chamfer_p95": round(float(np.percentile(np.concatenate([d_air, d_surf]), 95)), 7),
             "uniformity": round(float(rho.std() / mean), 6) if mean > 0 else None}
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else (f"{v:.3g}" if isinstance(v, float) else str(v))
+
+
+def summary_lines(records: list[dict]) -> list[str]:
+    """One line per target (its metrics at the last frame it pulled at full weight, else its last frame)
+    and per curve (its last frame's figures), from stats.jsonl records."""
+    lines = []
+    if not records:
+        return lines
+    names = [t["name"] for t in records[-1].get("targets", [])]
+    for i, name in enumerate(names):
+        full = [r for r in records if r.get("targets") and r["targets"][i]["weight"] >= 1.0]
+        rec = (full or records)[-1]
+        m = rec["targets"][i]
+        chamfer = "-" if m["chamfer_mean"] is None else f"{1e3 * m['chamfer_mean']:.2f} mm (p95 {1e3 * m['chamfer_p95']:.2f})"
+        t90 = "-" if m["t90"] is None else f"{m['t90']:.3g} s"
+        lines.append(f"target {name} at frame {rec['frame']}: inside {_fmt(m['inside'])}, coverage "
+                     f"{_fmt(m['coverage'])}, chamfer {chamfer}, uniformity {_fmt(m['uniformity'])}, t90 {t90}")
+    for c in records[-1].get("curves", []):
+        figures = ", ".join(f"{k} {_fmt(v)}" for k, v in c.items() if k != "name")
+        lines.append(f"curve {c.get('name')} at frame {records[-1]['frame']}: {figures}")
+    return lines
