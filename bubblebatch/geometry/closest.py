@@ -60,7 +60,8 @@ def closest_point_on_triangle(px, py, pz, t):
 
 
 @kernel(inline=True)
-def _dist2(px, py, pz, t):
+def squared_distance_to_triangle(px, py, pz, t):
+    """|p - q|^2, q the point of triangle t = (3, 3) vertices nearest p."""
     qx, qy, qz = closest_point_on_triangle(px, py, pz, t)
     return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
 
@@ -82,7 +83,7 @@ def _seed_band(tris, origin, dx, band, dist2, tri):
                 y = origin[1] + (j + 0.5) * dx
                 for k in range(lo[2], hi[2] + 1):
                     z = origin[2] + (k + 0.5) * dx
-                    d = _dist2(x, y, z, tris[t])
+                    d = squared_distance_to_triangle(x, y, z, tris[t])
                     if d < dist2[i, j, k]:
                         dist2[i, j, k] = d
                         tri[i, j, k] = t
@@ -119,7 +120,7 @@ def _sweep(tris, origin, dx, dist2, tri, sx, sy, sz):
                             t = tri[a, b, c]
                             if t < 0 or t == bt:
                                 continue
-                            d = _dist2(x, y, z, tris[t])
+                            d = squared_distance_to_triangle(x, y, z, tris[t])
                             if d < best:
                                 best = d
                                 bt = t

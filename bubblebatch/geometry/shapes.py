@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..jit import kernel
+from .closest import squared_distance_to_triangle
 
 try:  # Debian's python3-openvdb; optional
     import pyopenvdb as _vdb
@@ -68,51 +69,11 @@ def box_sdf(shape, origin, dx, lo, hi) -> np.ndarray:
     return outside + inside
 
 
-@kernel(inline=True)
-def _closest_on_triangle(p, a, b, c):
-    """Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection, §5.1.5)."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = ab @ ap
-    d2 = ac @ ap
-    if d1 <= 0.0 and d2 <= 0.0:
-        r = ap
-        return r @ r
-    bp = p - b
-    d3 = ab @ bp
-    d4 = ac @ bp
-    if d3 >= 0.0 and d4 <= d3:
-        return bp @ bp
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        r = ap - (d1 / (d1 - d3)) * ab
-        return r @ r
-    cp = p - c
-    d5 = ab @ cp
-    d6 = ac @ cp
-    if d6 >= 0.0 and d5 <= d6:
-        return cp @ cp
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        r = ap - (d2 / (d2 - d6)) * ac
-        return r @ r
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        r = bp - t * (c - b)
-        return r @ r
-    den = 1.0 / (va + vb + vc)
-    r = ap - (vb * den) * ab - (vc * den) * ac
-    return r @ r
-
-
 @kernel
 def _mesh_band_and_parity(tris, shape, band, dist, crossings):
     """Serial (min and += are order-independent): unsigned distance (index units) within ``band`` of
     each triangle, and for every x-row (j, k) the number of surface crossings before each cell."""
     nx, ny, nz = shape[0], shape[1], shape[2]
-    p = np.empty(3)
     for t in range(tris.shape[0]):
         a = tris[t, 0]
         b = tris[t, 1]
@@ -126,10 +87,7 @@ def _mesh_band_and_parity(tris, shape, band, dist, crossings):
         for i in range(lo[0], hi[0] + 1):
             for j in range(lo[1], hi[1] + 1):
                 for k in range(lo[2], hi[2] + 1):
-                    p[0] = i
-                    p[1] = j
-                    p[2] = k
-                    s = math.sqrt(_closest_on_triangle(p, a, b, c))
+                    s = math.sqrt(squared_distance_to_triangle(float(i), float(j), float(k), tris[t]))
                     if s < dist[i, j, k]:
                         dist[i, j, k] = s
         # parity rays along +x through (j + δ, k + δ'); the offsets avoid hitting edges and vertices
