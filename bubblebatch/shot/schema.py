@@ -182,19 +182,27 @@ SECTIONS: tuple[Section, ...] = (
         _k("sdf_voxel_size", "float", None, "m", "cell edge of the target's signed distance grid (default: "
            "control_spacing / 2)", optional=True, lo=1e-6, hi=10),
     ), array=True),
-    Section("curves", "Curves bubbles follow (Kim et al. 2012 §4.3, eq. 9): one [[curves]] table each.", (
+    Section("curves", "Curves bubbles follow (Kim et al. 2012 §4.3, eq. 9): one [[curves]] table each. A bubble "
+            "whose centre comes within radius of the curve is captured and follows its own parallel copy of the curve "
+            "(the curve translated to where it was caught) until the curve's end, where it is let go.", (
         _k("name", "str", "", "", "label used in logs and stats (default: curve<index>)"),
-        _k("points", "vec3s", REQUIRED, "m", "control points of the curve f(t), at least two, none repeated"),
-        _k("closed", "bool", False, "", "the curve is a loop through its points back to the first"),
-        _k("direction", "str", "along", "", "which way bubbles travel: along the point order or against it",
-           choices=("along", "against")),
-        _k("mu", "float", 30.0, "N/kg", "mu of eq. (9): the acceleration along the curve", lo=0, hi=1e6),
-        _k("suction", "float", 400.0, "1/s^2", "pull of a captured bubble back onto its own parallel curve: "
-           "acceleration suction x distance, critically damped", lo=0, hi=1e8),
-        _k("radius", "float", 0.02, "m", "a bubble whose centre comes within this distance of the curve is captured",
-           lo=0, lo_open=True, hi=100),
-        _k("frame_start", "int", None, "frame", "first frame the curve acts (default: the shot's)", optional=True),
-        _k("frame_end", "int", None, "frame", "last frame the curve acts (default: the shot's)", optional=True),
+        _k("points", "vec3s", REQUIRED, "m", "control points of the curve f(t), at least two, no two in a row the "
+           "same; a C2 spline through them on centripetal knots, parameterised by arc length"),
+        _k("closed", "bool", False, "", "the curve is a loop through its points back to the first (no end: bubbles "
+           "stay on it until frame_end)"),
+        _k("direction", "str", "along", "", "which way bubbles travel: along the point order, or against it "
+           "(the sign of eq. 9 as printed, with t increasing along the points)", choices=("along", "against")),
+        _k("mu", "float", 30.0, "N/kg", "mu of eq. (9): the acceleration along the curve (buoyancy with added mass 0.5 "
+           "is about 2 g = 19.6; above it bubbles can be led downward)", lo=0, hi=1e6),
+        _k("suction", "float", 100.0, "N/kg", "pull of a captured bubble back onto its own parallel curve at a "
+           "distance of radius (a spring, linear in the distance, critically damped across the curve); a steady "
+           "sideways acceleration a holds a bubble about a / suction x radius off its path", lo=0, hi=1e6),
+        _k("radius", "float", 0.02, "m", "capture radius: a bubble whose centre comes within this distance of the "
+           "curve is captured", lo=0, lo_open=True, hi=100),
+        _k("frame_start", "int", None, "frame", "first frame the curve captures and pulls (default: the shot's)",
+           optional=True),
+        _k("frame_end", "int", None, "frame", "last frame the curve acts; then the bubbles it holds are let go "
+           "(default: the shot's)", optional=True),
     ), array=True),
     Section("output", "What a run writes and where.", (
         _k("dir", "path", None, "", "run directory (default: runs/<shot.name> beside the shot file)", optional=True),

@@ -247,7 +247,8 @@ def _check_target(where: str, t: dict, shot_dir: Path, lo, hi, problems: list[st
             return
 
 
-def _check_curve(where: str, c: dict, problems: list[str]) -> None:
+def _check_curve(where: str, c: dict, lo, hi, problems: list[str]) -> None:
+    """Points of one [[curves]] table: two or more, finite, no two in a row the same, inside the domain."""
     pts = c["points"]
     if pts is None:
         return
@@ -264,6 +265,9 @@ def _check_curve(where: str, c: dict, problems: list[str]) -> None:
         problems.append(f"{where}.points: points {k} and {(k + 1) % len(p)} coincide (got {_show(pts[k])})")
     elif c["closed"] and len(p) < 3:
         problems.append(f"{where}.closed: a closed curve needs at least three points (got {len(p)})")
+    out = [k for k, q in enumerate(pts) if not _inside(q, lo, hi)]
+    if out:
+        problems.append(f"{where}.points: point {out[0]} lies outside the domain {lo}..{hi} (got {_show(pts[out[0]])})")
 
 
 def _check_relations(cfg: dict, shot_dir: Path, problems: list[str]) -> None:
@@ -351,7 +355,7 @@ def _check_relations(cfg: dict, shot_dir: Path, problems: list[str]) -> None:
         if not c["name"]:
             c["name"] = f"curve{i}"
         frame_window(where, c)
-        _check_curve(where, c, problems)
+        _check_curve(where, c, lo, hi, problems)
     out = cfg["output"]
     out["dir"] = _resolve(shot_dir, out["dir"] if out["dir"] is not None else f"runs/{shot['name']}")
     if out["voxel_size"] is None:
