@@ -27,7 +27,11 @@ index, offset v_n, arc-length position s* and distance from L_n; the (bubble id,
 (an open curve's end, or the curve's window ending), never captured by that curve again; per curve,
 the bubbles ever captured and those that reached the end. A bubble is held by one curve at a time
 (the lowest-numbered curve that captures it); after an open curve lets it go, another may capture it.
-Ids that no longer exist (burst, or merged into a bubble that kept another id) are dropped.
+Ids that no longer exist (burst, or merged into a bubble that kept another id) are dropped; a merged
+bubble goes on with the id the relabelling gave it, and that id's offset.
+
+Candidates for capture come from a k-d tree of the path's vertices; the closest-point search on the
+polylines is compiled (``curve_kernels``), one call over every curve.
 """
 
 from __future__ import annotations
@@ -43,11 +47,12 @@ from ..bubbles.forces import ForceContext, ForceTerm
 from ..model.state import SimState
 from .window import Window, window_for
 
-SAMPLES_PER_RADIUS = 16   # polyline vertices per capture radius of arc length: chord error ~ radius^2 / (512 rho)
+SAMPLES_PER_RADIUS = 16   # polyline vertices per capture radius of arc length: chord error radius^2 / (2048 rho)
 MAX_SAMPLES = 200_000
 WINDOW_RADII = 2.0        # a captured bubble's closest point is searched within +-2 radius of arc length
 FINE_PER_SPAN = 256       # spline evaluations per point-to-point span when measuring arc length
 
+_CAPTURED = ("bubble", "curve", "offset", "s", "distance")
 _EMPTY = {"bubble": np.zeros(0, np.int64), "curve": np.zeros(0, np.int64), "offset": np.zeros((0, 3)),
           "s": np.zeros(0), "distance": np.zeros(0), "released_bubble": np.zeros(0, np.int64),
           "released_curve": np.zeros(0, np.int64)}
@@ -84,52 +89,52 @@ class CurvePath:
         self.length = float(self.s[-1])
         self.segments = k
         self._tree = cKDTree(self.x[:-1] if self.closed else self.x)
+        self._alone = _Stack([self])
 
     def at(self, s: np.ndarray) -> np.ndarray:
         """f(s): the point at arc length s (m) on the polyline; a closed path wraps."""
         s = np.mod(s, self.length) if self.closed else np.clip(s, 0.0, self.length)
         return np.stack([np.interp(s, self.s, self.x[:, a]) for a in range(3)], -1)
 
-    def _segment_index(self, s: np.ndarray) -> np.ndarray:
-        if self.closed:
-            s = np.mod(s, self.length)
-        return np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, self.segments - 1)
+    def closest(self, q: np.ndarray, vertex: np.ndarray | None = None):
+        """(s, point, unit tangent) of the closest point of the whole path to each q, searched on the segments
+        next to its nearest vertex (``vertex``, from :meth:`near`, or found here)."""
+        if vertex is None:
+            vertex = self._tree.query(q)[1]
+        return _closest(q, np.zeros(len(q), np.int64), np.asarray(vertex, np.int64) - 2, np.full(len(q), 4),
+                        self._alone)
 
-    def _project(self, q: np.ndarray, centre: np.ndarray, half: int):
-        """Closest points to q (m, 3) on the segments centre-half .. centre+half-1 (wrapping if closed)."""
-        j = centre[:, None] + np.arange(-half, half)[None, :]
-        j = np.mod(j, self.segments) if self.closed else np.clip(j, 0, self.segments - 1)
-        a, b = self.x[j], self.x[j + 1]
-        ab = b - a
-        t = np.einsum("mwi,mwi->mw", q[:, None, :] - a, ab) / np.einsum("mwi,mwi->mw", ab, ab)
-        t = np.clip(t, 0.0, 1.0)
-        pts = a + t[..., None] * ab
-        d2 = np.einsum("mwi,mwi->mw", q[:, None, :] - pts, q[:, None, :] - pts)
-        best = np.argmin(d2, axis=1)  # first minimum: deterministic
-        r = np.arange(len(q))
-        jb, tb = j[r, best], t[r, best]
-        s = self.s[jb] + tb * (self.s[jb + 1] - self.s[jb])
-        tan = (1.0 - tb)[:, None] * self.tangent[jb] + tb[:, None] * self.tangent[jb + 1]
-        tan /= np.linalg.norm(tan, axis=1)[:, None]
-        return s, pts[r, best], tan
+    def near(self, q: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """The q that lie within ``reach`` + spacing of a vertex (all those within ``reach`` of the path, and a
+        few more) as indices into q, and the nearest vertex of each."""
+        d, v = self._tree.query(q, distance_upper_bound=reach + self.length / self.segments)
+        hit = np.flatnonzero(np.isfinite(d))
+        return hit, v[hit]
 
-    def closest_near(self, q: np.ndarray, s_near: np.ndarray, reach: float):
-        """(s, point, unit tangent) of the closest point of the path to each q within ``reach`` (m) of arc
-        length around ``s_near``: a captured bubble's own stretch, so it never jumps to another branch."""
-        half = max(2, int(math.ceil(reach / (self.length / self.segments))))
-        if not self.closed:
-            half = min(half, self.segments)
-        return self._project(q, self._segment_index(s_near), half)
 
-    def closest(self, q: np.ndarray):
-        """(s, point, unit tangent) of the closest point of the whole path to each q."""
-        _, v = self._tree.query(q)
-        return self._project(q, np.asarray(v, np.int64), 2)
+class _Stack:
+    """Several paths' polylines end to end, for one compiled search over all of them."""
 
-    def within(self, q: np.ndarray, reach: float) -> np.ndarray:
-        """Which q lie within ``reach`` of some vertex (a superset of those within reach - spacing of the path)."""
-        d, _ = self._tree.query(q, distance_upper_bound=reach + self.length / self.segments)
-        return np.isfinite(d)
+    def __init__(self, paths: list[CurvePath]):
+        counts = [p.segments for p in paths]
+        self.base = np.concatenate([[0], np.cumsum(np.array(counts) + 1)[:-1]]).astype(np.int64)
+        self.nseg = np.array(counts, np.int64)
+        self.closed = np.array([p.closed for p in paths], np.bool_)
+        self.x = np.ascontiguousarray(np.concatenate([p.x for p in paths]))
+        self.s = np.concatenate([p.s for p in paths])
+        self.tangent = np.ascontiguousarray(np.concatenate([p.tangent for p in paths]))
+        self.spacing = np.array([p.length / p.segments for p in paths])
+
+
+def _closest(q, curve, first, count, stack: _Stack):
+    from .curve_kernels import closest_on_curves
+
+    m = len(q)
+    s, pt, tan = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
+    closest_on_curves(np.ascontiguousarray(q, dtype=float), np.asarray(curve, np.int64), np.asarray(first, np.int64),
+                      np.asarray(count, np.int64), stack.base, stack.nseg, stack.closed, stack.x, stack.s,
+                      stack.tangent, s, pt, tan)
+    return s, pt, tan
 
 
 class Curve:
@@ -147,26 +152,6 @@ class Curve:
         self.window: Window = window_for(spec, shot)
         self.end_margin = 0.5 * self.path.length / self.path.segments
 
-    def follow(self, centre, offset, s_near):
-        """Closest point on each bubble's own L_n: (s, unit tangent, vector centre -> L_n across the tangent)."""
-        s, pt, tan = self.path.closest_near(centre - offset, s_near, WINDOW_RADII * self.radius)
-        d = pt + offset - centre
-        d -= np.einsum("mi,mi->m", d, tan)[:, None] * tan
-        return s, tan, d
-
-    def acceleration(self, centre, velocity, offset, s_near, weight: float) -> np.ndarray:
-        """(m, 3) eq. (9) plus suction for captured bubbles (N/kg)."""
-        _, tan, d = self.follow(centre, offset, s_near)
-        v_perp = velocity - np.einsum("mi,mi->m", velocity, tan)[:, None] * tan
-        a = (self.sign * self.mu) * tan + self.stiffness * d - self.damping * v_perp
-        return weight * a
-
-    def at_end(self, s: np.ndarray) -> np.ndarray:
-        """Which arc-length positions have reached the end the bubbles travel to (never, when closed)."""
-        if self.path.closed:
-            return np.zeros(len(s), bool)
-        return s >= self.path.length - self.end_margin if self.sign > 0 else s <= self.end_margin
-
 
 class CurveControl(ForceTerm):
     """Every [[curves]] table of the shot as one term (see the module docstring)."""
@@ -176,6 +161,19 @@ class CurveControl(ForceTerm):
 
     def __init__(self, cfg: dict):
         self.curves = [Curve(c, cfg["shot"], i) for i, c in enumerate(cfg["curves"])]
+        cs = self.curves
+        self.stack = _Stack([c.path for c in cs])
+        self.push = np.array([c.sign * c.mu for c in cs])         # signed mu of eq. (9), N/kg
+        self.stiffness = np.array([c.stiffness for c in cs])
+        self.damping = np.array([c.damping for c in cs])
+        self.half = np.array([max(2, math.ceil(WINDOW_RADII * c.radius / sp)) for c, sp in zip(cs, self.stack.spacing)],
+                             np.int64)                            # segments searched either side of a bubble's s
+        length = np.array([c.path.length for c in cs])
+        margin = np.array([c.end_margin for c in cs])
+        # where each curve lets go: at arc length >= end_at (along) or <= end_at (against); never when closed
+        sign = np.array([c.sign for c in cs])
+        self.end_at = np.where(sign > 0, length - margin, margin)
+        self.end_sign = np.where(self.stack.closed, 0.0, sign)
 
     def _kept(self, state: SimState) -> dict:
         kept = state.stage_state.get(self.name)
@@ -185,85 +183,97 @@ class CurveControl(ForceTerm):
             kept["reached_end"] = np.zeros(len(self.curves), np.int64)
         return kept
 
+    def _follow(self, centre, offset, s_near, curve):
+        """Each bubble's closest point on its own L_n, searched within WINDOW_RADII radii of arc length of its
+        last one so it never jumps to another branch: (s, unit tangent, vector centre -> L_n across the tangent)."""
+        half = self.half[curve]
+        first = np.floor(s_near / self.stack.spacing[curve]).astype(np.int64) - half
+        s, pt, tan = _closest(centre - offset, curve, first, 2 * half, self.stack)
+        d = pt + offset - centre
+        d -= np.einsum("mi,mi->m", d, tan)[:, None] * tan
+        return s, tan, d
+
     def evaluate(self, ctx: ForceContext) -> np.ndarray:
-        acc = np.zeros((ctx.n, 3))
+        """Eq. (9) plus suction, (n, 3) N/kg: the same on every particle of a captured bubble, else exactly 0."""
         kept = ctx.state.stage_state.get(self.name)
         if not kept or not len(kept["bubble"]):
-            return acc
-        comp_of = _lookup(kept["bubble"], ctx.bubble_ids)  # (m,) component of each captured id, -1 if gone
+            return np.zeros((ctx.n, 3))
+        weight = np.array([c.window.weight(ctx.time) for c in self.curves])
+        comp_of = _Finder(ctx.bubble_ids)(kept["bubble"])  # (m,) component of each captured id, -1 if gone
+        sel = np.flatnonzero((comp_of >= 0) & (weight[kept["curve"]] > 0.0))
+        if not len(sel):
+            return np.zeros((ctx.n, 3))
+        c, k = comp_of[sel], kept["curve"][sel]
+        _, tan, d = self._follow(ctx.moments.centre[c], kept["offset"][sel], kept["s"][sel], k)
+        v = ctx.moments.velocity[c]
+        v_perp = v - np.einsum("mi,mi->m", v, tan)[:, None] * tan
+        a = self.push[k][:, None] * tan + self.stiffness[k][:, None] * d - self.damping[k][:, None] * v_perp
         per_bubble = np.zeros((ctx.nc, 3))
-        for k, cv in enumerate(self.curves):
-            w = cv.window.weight(ctx.time)
-            sel = np.flatnonzero((kept["curve"] == k) & (comp_of >= 0))
-            if w == 0.0 or not len(sel):
-                continue
-            c = comp_of[sel]
-            per_bubble[c] += cv.acceleration(ctx.moments.centre[c], ctx.moments.velocity[c], kept["offset"][sel],
-                                             kept["s"][sel], w)
+        per_bubble[c] = weight[k][:, None] * a
         return per_bubble[ctx.comp]
 
     def advance(self, ctx: ForceContext, state: SimState, dt: float) -> None:
         """After the particles moved: drop bubbles that are gone, follow the captured ones along their curve,
-        let go those at the end, and capture the bubbles that came within a curve's radius."""
+        let go those at the end (or when the curve's window is over), and capture the bubbles that came within
+        a curve's radius."""
         kept = self._kept(state)
         t = ctx.time + dt
+        weight = np.array([c.window.weight(t) for c in self.curves])
+        over = np.array([w == 0.0 and t >= c.window.t_release for w, c in zip(weight, self.curves)])
         p = state.particles
-        mom = clusters.moments(ctx.comp, ctx.nc, p.x, p.v, p.volume)
-        ids = ctx.bubble_ids
-        alive = _lookup(kept["bubble"], ids) >= 0
-        captured = {k: kept[k][alive] for k in ("bubble", "curve", "offset", "s", "distance")}
-        alive_r = _lookup(kept["released_bubble"], ids) >= 0
-        rel_b, rel_c = [kept["released_bubble"][alive_r]], [kept["released_curve"][alive_r]]
+        centre = clusters.moments(ctx.comp, ctx.nc, p.x, p.v, p.volume).centre
+        find = _Finder(ctx.bubble_ids)
+        comp_of = find(kept["bubble"])
+        alive = comp_of >= 0
+        cap = {k: kept[k][alive] for k in _CAPTURED}
+        comp_of = comp_of[alive]
+        alive_r = find(kept["released_bubble"]) >= 0
+        rb, rc = kept["released_bubble"][alive_r], kept["released_curve"][alive_r]
         total, reached = kept["captured_total"].copy(), kept["reached_end"].copy()
-        comp_of = _lookup(captured["bubble"], ids)
-        keep = np.ones(len(captured["bubble"]), bool)
-        for k, cv in enumerate(self.curves):
-            sel = np.flatnonzero(captured["curve"] == k)
-            if not len(sel):
-                continue
-            if cv.window.weight(t) == 0.0 and t >= cv.window.t_release:  # the curve's window is over
-                keep[sel] = False
-                continue
-            c = comp_of[sel]
-            s, _, d = cv.follow(mom.centre[c], captured["offset"][sel], captured["s"][sel])
-            captured["s"][sel] = s
-            captured["distance"][sel] = np.linalg.norm(d, axis=1)
-            done = cv.at_end(s)
-            reached[k] += int(done.sum())
+        keep = ~over[cap["curve"]]
+        if keep.any():
+            sel = np.flatnonzero(keep)
+            k = cap["curve"][sel]
+            s, _, d = self._follow(centre[comp_of[sel]], cap["offset"][sel], cap["s"][sel], k)
+            cap["s"][sel] = s
+            cap["distance"][sel] = np.sqrt(np.einsum("mi,mi->m", d, d))
+            done = self.end_sign[k] * (s - self.end_at[k]) >= 0.0
+            done &= self.end_sign[k] != 0.0
+            reached += np.bincount(k[done], minlength=len(self.curves))
             keep[sel[done]] = False
-        rel_b.append(captured["bubble"][~keep])
-        rel_c.append(captured["curve"][~keep])
-        captured = {k: v[keep] for k, v in captured.items()}
+        if not keep.all():
+            rb, rc = np.concatenate([rb, cap["bubble"][~keep]]), np.concatenate([rc, cap["curve"][~keep]])
+            cap = {k: v[keep] for k, v in cap.items()}
+            comp_of = comp_of[keep]
         # capture: bubbles held by no curve, within a curve's radius, not let go by that curve before
-        new = {k: [captured[k]] for k in captured}
         held = np.zeros(ctx.nc, bool)
-        held[_lookup(captured["bubble"], ids)] = True  # every id kept is alive
-        rb, rc = np.concatenate(rel_b), np.concatenate(rel_c)
+        held[comp_of] = True
+        new = [cap]
         for k, cv in enumerate(self.curves):
-            if cv.window.weight(t) == 0.0:
+            if weight[k] == 0.0 or held.all():
                 continue
             free = ~held
-            free[np.isin(ids, rb[rc == k])] = False
+            let_go = find(rb[rc == k])
+            free[let_go[let_go >= 0]] = False
             cand = np.flatnonzero(free)
             if not len(cand):
                 continue
-            cand = cand[cv.path.within(mom.centre[cand], cv.radius)]
+            hit, vertex = cv.path.near(centre[cand], cv.radius)
+            cand = cand[hit]
             if not len(cand):
                 continue
-            s, pt, _ = cv.path.closest(mom.centre[cand])
-            off = mom.centre[cand] - pt
+            s, pt, _ = cv.path.closest(centre[cand], vertex)
+            off = centre[cand] - pt
             hit = np.einsum("mi,mi->m", off, off) <= cv.radius ** 2
-            cand, s, off = cand[hit], s[hit], off[hit]
+            cand = cand[hit]
             held[cand] = True
             total[k] += len(cand)
-            new["bubble"].append(ids[cand])
-            new["curve"].append(np.full(len(cand), k, np.int64))
-            new["offset"].append(off)
-            new["s"].append(s)
-            new["distance"].append(np.zeros(len(cand)))
-        captured = {k: np.concatenate(v) for k, v in new.items()}
-        order = np.argsort(captured["bubble"], kind="stable")
-        out = {k: v[order] for k, v in captured.items()}
+            new.append({"bubble": ctx.bubble_ids[cand], "curve": np.full(len(cand), k, np.int64), "offset": off[hit],
+                        "s": s[hit], "distance": np.zeros(len(cand))})
+        if len(new) > 1:
+            cap = {k: np.concatenate([n[k] for n in new]) for k in _CAPTURED}
+        order = np.argsort(cap["bubble"], kind="stable")
+        out = {k: v[order] for k, v in cap.items()}
         r_order = np.lexsort((rc, rb))
         out["released_bubble"], out["released_curve"] = rb[r_order], rc[r_order]
         out["captured_total"], out["reached_end"] = total, reached
@@ -287,11 +297,16 @@ class CurveControl(ForceTerm):
         return {"curves": out}
 
 
-def _lookup(wanted: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """For each of ``wanted``, its index in ``ids`` (unique ids), or -1 where it is not there."""
-    if not len(wanted) or not len(ids):
-        return np.full(len(wanted), -1, np.int64)
-    order = np.argsort(ids, kind="stable")
-    pos = np.clip(np.searchsorted(ids[order], wanted), 0, len(ids) - 1)
-    found = ids[order][pos] == wanted
-    return np.where(found, order[pos], -1)
+class _Finder:
+    """Index of bubble ids in ``ids`` (unique): find(wanted) gives each one's position, or -1 where it is absent."""
+
+    def __init__(self, ids: np.ndarray):
+        self.ids = ids
+        self.order = np.argsort(ids, kind="stable")
+        self.sorted = ids[self.order]
+
+    def __call__(self, wanted: np.ndarray) -> np.ndarray:
+        if not len(wanted) or not len(self.ids):
+            return np.full(len(wanted), -1, np.int64)
+        pos = np.clip(np.searchsorted(self.sorted, wanted), 0, len(self.ids) - 1)
+        return np.where(self.sorted[pos] == wanted, self.order[pos], -1)

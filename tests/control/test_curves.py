@@ -218,6 +218,22 @@ def test_a_captured_bubble_that_bursts_is_dropped_from_the_state(tmp_path):
     assert kept["captured_total"].tolist() == [1] and kept["reached_end"].tolist() == [0]
 
 
+def test_the_window_captures_only_while_it_lasts_and_lets_go_at_frame_end(tmp_path):
+    line = [[0.04, 0.02, 0.04], [0.04, 0.1, 0.04]]
+    shot = shot_with(tmp_path, curve_table(line, radius=0.008, frame_start=3, frame_end=4))
+    # frame f is computed over ((f - 2)/24, (f - 1)/24] s: the curve acts from 1/24 s, lets go after frame 4 (3/24 s)
+    state, stage, term = stage_for(shot, [[0.04, 0.025, 0.04]], [4.0])
+    for t in substeps(state, stage, 0.16):
+        kept = state.stage_state["curves"]
+        if min(abs(t - 1 / 24), abs(t - 3 / 24)) > 1e-9:  # clear of the boundaries' rounding
+            assert (len(kept["bubble"]) == 1) == (1 / 24 < t < 3 / 24), t
+    kept = state.stage_state["curves"]
+    assert kept["captured_total"].tolist() == [1] and kept["reached_end"].tolist() == [0]
+    assert kept["released_bubble"].tolist() == [0]
+    stage.prepare(state)
+    assert np.all(term.evaluate(stage._prep.ctx) == 0.0)
+
+
 def test_a_closed_curve_never_lets_go_and_carries_the_bubble_round(tmp_path):
     th = np.linspace(0, 2 * math.pi, 8, endpoint=False)
     ring = np.stack([0.04 + 0.02 * np.cos(th), 0.05 + 0.01 * np.sin(th), np.full(8, 0.04)], 1)  # upright loop
