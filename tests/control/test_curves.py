@@ -119,6 +119,13 @@ def test_on_its_path_a_bubble_feels_mu_along_the_tangent_and_eq9_sign_is_against
     acc = term.evaluate(stage._prep.ctx)
     # at rest on its own L_n: only eq. (9), mu along the line (up for "along", down, the paper's sign, for "against")
     np.testing.assert_allclose(acc, np.broadcast_to([0.0, sign * term.curves[0].mu, 0.0], acc.shape), atol=1e-4)
+    # it travels that way to that end of the line (downward against buoyancy: mu = 30 > 2 g), where it is let go
+    for _ in substeps(state, stage, 0.5):
+        if len(state.stage_state["curves"]["bubble"]) == 0:
+            break
+    assert state.stage_state["curves"]["reached_end"].tolist() == [1]
+    end = 0.06 if sign > 0 else 0.02
+    assert abs(centre_of(state, 0)[1] - end) < 0.003
 
 
 def test_a_bubble_captured_by_a_helix_stays_on_its_own_parallel_curve_to_the_end(tmp_path):
