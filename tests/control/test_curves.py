@@ -225,6 +225,24 @@ def test_a_captured_bubble_that_bursts_is_dropped_from_the_state(tmp_path):
     assert kept["captured_total"].tolist() == [1] and kept["reached_end"].tolist() == [0]
 
 
+def test_a_captured_bubble_that_swallows_a_free_one_goes_on_with_its_id_and_offset(tmp_path):
+    shot = shot_with(tmp_path, curve_table([[0.04, 0.02, 0.04], [0.04, 0.11, 0.04]], radius=0.008))
+    # a 6 mm bubble caught 6 mm off the line, pushed up by mu, runs into a free 3 mm one 8.5 mm off the line
+    state, stage, term = stage_for(shot, [[0.046, 0.03, 0.04], [0.0485, 0.0362, 0.04]], [6.0, 3.0])
+    list(substeps(state, stage, 1e-9))
+    kept = state.stage_state["curves"]
+    assert kept["bubble"].tolist() == [0]
+    offset0 = kept["offset"][0].copy()
+    for _ in substeps(state, stage, 0.1):
+        if np.unique(state.particles.bubble).tolist() == [0]:
+            break
+    assert np.unique(state.particles.bubble).tolist() == [0], "the bubbles should have merged, keeping id 0"
+    kept = state.stage_state["curves"]
+    assert kept["bubble"].tolist() == [0] and kept["captured_total"].tolist() == [1]
+    assert np.array_equal(kept["offset"][0], offset0)
+    assert kept["distance"][0] < 0.3 * 0.008
+
+
 def test_the_window_captures_only_while_it_lasts_and_lets_go_at_frame_end(tmp_path):
     line = [[0.04, 0.02, 0.04], [0.04, 0.1, 0.04]]
     shot = shot_with(tmp_path, curve_table(line, radius=0.008, frame_start=3, frame_end=4))
