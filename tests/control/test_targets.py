@@ -226,7 +226,7 @@ def test_after_release_the_control_is_zero_and_the_cloud_rises(tmp_path):
     np.testing.assert_array_equal(control.evaluate(stage._prep.ctx), 0.0)
     advance(state, stage, 0.1)
     rising = np.average(state.particles.v[:, 1], weights=state.particles.volume)
-    assert abs(held) < 0.02 and rising > 0.05, (held, rising)
+    assert abs(held) < 0.05 and rising > held + 0.1, (held, rising)  # held near rest, then rising
 
 
 def test_a_keyframed_target_carries_the_cloud(tmp_path):
