@@ -60,7 +60,7 @@ def test_export_rebuilds_outputs_from_the_caches(exported_run):
     target = exported_run / "vdb" / "tiny.0002.vdb"
     target.unlink()
     r = CliRunner().invoke(cli, ["export", str(exported_run), "--frames", "2:3", "--format", "vdb,usd",
-                                 "--threads", "1"])
+                                 "--workers", "1"])
     assert r.exit_code == 0, r.output
     assert target.exists() and "exported 2 frame(s)" in r.output
     r = CliRunner().invoke(cli, ["export", str(exported_run), "--format", "obj"])

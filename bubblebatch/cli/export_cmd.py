@@ -2,22 +2,11 @@
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import click
 
-from .options import parse_frames, threads_option
-
-
-def _export_one(args):
-    cache_file, run_dir, formats, grids, voxel_size, up, method = args
-    from ..io.cache import read_frame
-    from ..io.exports import export_frame
-
-    return [str(p) for p in export_frame(read_frame(Path(cache_file)), Path(run_dir), formats, grids=grids,
-                                         voxel_size=voxel_size, out_up=up, surface_method=method)]
+from .options import fanout_workers, parse_frames, scheduler_option, threads_option, workers_option
 
 
 @click.command("export")
@@ -28,14 +17,21 @@ def _export_one(args):
 @click.option("--voxel-size", type=click.FloatRange(min=1e-6, min_open=False), default=None,
               help="Voxel size of the bubbles level set, in metres.")
 @click.option("--up", type=click.Choice(["y", "z"]), default=None, help="Up axis of the exported files.")
+@workers_option
+@scheduler_option
 @threads_option
-def command(run_dir, frames, formats, voxel_size, up, threads):
-    """Write exports for RUN_DIR's cached frames, frames in parallel."""
+def command(run_dir, frames, formats, voxel_size, up, workers, scheduler, threads):
+    """Write exports for RUN_DIR's cached frames, one Dask task per frame (in this process with --workers 1).
+
+    --threads sets each frame's Numba threads (default: all cores with one worker, else one).
+    """
+    from ..fanout import map_tasks
     from ..io.cache import cache_path, cached_frames
-    from ..io.exports import FORMATS, formats_for
+    from ..io.exports import FORMATS, ExportJob, export_cached_frame, formats_for
     from ..shot.errors import UserError
     from ..sim.session import load_run_shot
 
+    n_workers = fanout_workers(workers, scheduler)
     run = Path(run_dir)
     shot = load_run_shot(run)
     out = shot.cfg["output"]
@@ -52,16 +48,11 @@ def command(run_dir, frames, formats, voxel_size, up, threads):
     if not todo:
         raise UserError(f"{run}: no cached frames in {frames or 'the run'} (cached: "
                         f"{f'{have[0]}-{have[-1]}' if have else 'none'})")
-    grids = out["grids"] or ["bubbles"]
-    jobs = [(str(cache_path(run, shot.name, f)), str(run), chosen, grids, voxel_size or out["voxel_size"],
-             up or out["up_axis"], out["surface_method"]) for f in todo]
-    workers = min(len(jobs), threads or os.cpu_count() or 1)
-    if workers <= 1:
-        results = [_export_one(j) for j in jobs]
-    else:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            results = list(pool.map(_export_one, jobs))
+    local_serial = scheduler is None and min(n_workers, len(todo)) <= 1
+    task_threads = threads if threads is not None else (None if local_serial else 1)
+    jobs = [ExportJob(str(cache_path(run, shot.name, f).resolve()), str(run.resolve()), tuple(chosen),
+                      tuple(out["grids"] or ["bubbles"]), voxel_size or out["voxel_size"], up or out["up_axis"],
+                      out["surface_method"], task_threads) for f in todo]
+    results = map_tasks(export_cached_frame, jobs, workers=min(n_workers, len(jobs)), scheduler=scheduler)
     n = sum(len(r) for r in results)
     click.echo(f"exported {len(todo)} frame(s) ({n} files: {', '.join(chosen)}) into {run}")

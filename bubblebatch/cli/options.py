@@ -9,6 +9,20 @@ set_option = click.option("--set", "overrides", multiple=True, metavar="SECTION.
 threads_option = click.option("--threads", type=click.IntRange(1, 1024), default=None,
                               help="Worker threads for the compiled kernels (default: all cores).")
 
+workers_option = click.option("--workers", type=click.IntRange(1, 4096), default=None,
+                              help="Local Dask worker processes of one thread each (default: all cores).")
+scheduler_option = click.option("--scheduler", default=None, metavar="ADDRESS",
+                                help="Run on an existing Dask cluster (tcp://host:8786) instead of local workers.")
+
+
+def fanout_workers(workers: int | None, scheduler: str | None) -> int:
+    """Local worker count: --workers, else the machine's cores; with --scheduler, the cluster decides."""
+    import os
+
+    if scheduler is not None and workers is not None:
+        raise click.BadParameter("give --workers or --scheduler, not both", param_hint="--workers")
+    return workers if workers is not None else (os.cpu_count() or 1)
+
 
 def parse_frames(value: str | None, param_hint: str = "--frames") -> tuple[int | None, int | None]:
     """'A:B', 'A:' or ':B' -> (A or None, B or None)."""

@@ -15,7 +15,10 @@ Conventions every reader (Houdini, Blender, Arnold, RenderMan, Karma) gets:
 
 from __future__ import annotations
 
+import hashlib
 import os
+import re
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,7 +75,31 @@ def write_frame_vdb(path: str | os.PathLike, *, bubbles: SparseLevelSet | None =
         g.creator = creator
     with atomic_path(path) as tmp:
         vdb.write(str(tmp), grids=grids, metadata=meta)
+        stamp_content_uuid(tmp)
     return Path(path)
+
+
+# OpenVDB's file header: magic (8 bytes), file version and library major/minor (4 each), has-grid-offsets
+# (1), then the file's UUID as 36 ASCII characters.
+_UUID_AT, _UUID_LEN = 21, 36
+_UUID_TEXT = re.compile(rb"^[0-9A-Fa-f]{8}-[0-9A-Fa-f]{4}-[0-9A-Fa-f]{4}-[0-9A-Fa-f]{4}-[0-9A-Fa-f]{12}$")
+
+
+def stamp_content_uuid(path: str | os.PathLike) -> str:
+    """Replace the random UUID OpenVDB writes into a file's header by one derived from the rest of the
+    file (SHA-256, as a name-based UUID): the same grids give the same bytes, whoever writes them."""
+    h = hashlib.sha256()
+    with open(path, "r+b") as f:
+        head = f.read(_UUID_AT + _UUID_LEN)
+        if len(head) < _UUID_AT + _UUID_LEN or not _UUID_TEXT.match(head[_UUID_AT:]):
+            raise ValueError(f"{path}: no OpenVDB header UUID at byte {_UUID_AT}")
+        h.update(head[:_UUID_AT])
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+        tag = str(uuid.uuid5(uuid.NAMESPACE_OID, h.hexdigest())).encode()
+        f.seek(_UUID_AT)
+        f.write(tag)
+    return tag.decode()
 
 
 def level_set_grid(ls: SparseLevelSet, src_up: str, dst_up: str, name: str = "bubbles") -> "vdb.FloatGrid":

@@ -1,17 +1,19 @@
 """Turn one frame's cache into the shot's exports: VDB grids and particle caches (USD, PLY).
 
-Used by `simulate` as each frame finishes and by `export`, which rebuilds frames in parallel.
+Used by `simulate` as each frame finishes and by `export`, which rebuilds frames from their caches as
+tasks of the fan-out (`bubblebatch.fanout`).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .. import __version__
-from .cache import FrameData
+from .cache import FrameData, read_frame
 
 FORMATS = ("vdb", "usd", "ply")
 
@@ -69,3 +71,29 @@ def export_frame(data: FrameData, run_dir: Path, formats, *, grids, voxel_size: 
         ply.write_points_ply(paths["ply"], **attrs)
         written.append(paths["ply"])
     return written
+
+
+@dataclass(frozen=True)
+class ExportJob:
+    """One frame of `export`: its cache file, the run folder, what to write and with how many Numba
+    threads (None: the process default)."""
+
+    cache_file: str
+    run_dir: str
+    formats: tuple[str, ...]
+    grids: tuple[str, ...]
+    voxel_size: float
+    up: str
+    surface_method: str
+    threads: int | None = None
+
+
+def export_cached_frame(job: ExportJob) -> list[str]:
+    """Write one frame's exports from its cache (a fan-out task); returns the paths written."""
+    if job.threads is not None:
+        from ..jit import set_threads
+
+        set_threads(job.threads)
+    return [str(p) for p in export_frame(read_frame(Path(job.cache_file)), Path(job.run_dir), job.formats,
+                                         grids=job.grids, voxel_size=job.voxel_size, out_up=job.up,
+                                         surface_method=job.surface_method)]
