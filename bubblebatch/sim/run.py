@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import math
 import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +37,8 @@ class StopRequested:
         self.signal = signum
 
     def install(self):
+        if threading.current_thread() is not threading.main_thread():
+            return  # signals reach only the main thread (a Dask worker runs a wedge variant in another)
         self._old = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def uninstall(self):
