@@ -86,6 +86,17 @@ def test_rerunning_the_wedge_skips_finished_variants(wedge_run):
     assert {p: p.stat().st_mtime_ns for p in out.rglob("checkpoints/*.h5")} == before
 
 
+def test_a_wedge_folder_previews_one_row_per_variant(wedge_run):
+    from matplotlib.image import imread
+
+    _, out, _ = wedge_run
+    r = invoke("preview", str(out), "--frames", "2:4", "--out", str(out / "sheet.png"))
+    assert r.exit_code == 0, r.output
+    assert "4 row(s) x 3 frame(s)" in r.output
+    img = imread(out / "sheet.png")
+    assert img.shape[0] > img.shape[1]  # four rows of three portrait panels
+
+
 def test_a_bad_vary_value_stops_the_wedge_before_any_task(tiny_shot, tmp_path, monkeypatch):
     from bubblebatch import fanout
 

@@ -58,9 +58,9 @@ def cli(ctx, verbose: int, quiet: int):
 
 
 def _register():
-    from . import export_cmd, info_cmd, resume_cmd, simulate_cmd, validate_cmd, wedge_cmd
+    from . import export_cmd, info_cmd, preview_cmd, resume_cmd, simulate_cmd, validate_cmd, wedge_cmd
 
-    for mod in (simulate_cmd, resume_cmd, wedge_cmd, export_cmd, validate_cmd, info_cmd):
+    for mod in (simulate_cmd, resume_cmd, wedge_cmd, export_cmd, preview_cmd, validate_cmd, info_cmd):
         cli.add_command(mod.command)
 
 
