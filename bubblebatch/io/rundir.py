@@ -1,5 +1,6 @@
-"""The run directory: a copy of the shot, run.json, status.json, stats.jsonl, checkpoints/, cache/ and
-the exports (vdb/, particles/). Only these names are ever written or, with --overwrite, removed."""
+"""The run directory: a copy of the shot, run.json, status.json, stats.jsonl, checkpoints/, cache/,
+the exports (vdb/, particles/) and the default preview.png. Only these names are ever written or, with
+--overwrite, removed."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from pathlib import Path
 from ..shot.errors import UserError
 from .atomic import write_text_atomic
 
-OWN_FILES = ("run.json", "shot.toml", "status.json", "stats.jsonl")
+OWN_FILES = ("run.json", "shot.toml", "status.json", "stats.jsonl", "preview.png")
 OWN_DIRS = ("checkpoints", "cache", "vdb", "particles")
 
 

@@ -20,8 +20,8 @@ def _run_row(run_dir: Path, label: str | None) -> Row:
 
 
 def rows_of(path: Path) -> list[Row]:
-    """A run folder gives one unlabelled row; a wedge folder one row per variant, labelled with its
-    name and overrides (variants not started yet have no cached frames)."""
+    """A run folder gives one unlabelled row; a wedge folder one row per started variant, labelled
+    with its name and overrides."""
     from ..wedge.manifest import read_manifest
 
     path = Path(path)
