@@ -32,6 +32,22 @@ def test_a_parallel_export_equals_a_serial_one(tmp_path):
         assert (serial / rel).read_bytes() == (parallel / rel).read_bytes(), rel
 
 
+def test_export_on_an_existing_cluster_through_its_scheduler_address(tmp_path):
+    from distributed import LocalCluster
+
+    shot = write_shot(tmp_path, TINY_SHOT.replace('particles = []\ngrids = []', 'particles = ["ply"]\ngrids = []'))
+    run = tmp_path / "run"
+    r = CliRunner().invoke(cli, ["-q", "simulate", str(shot), "--out", str(run), "--frames", "1:2"])
+    assert r.exit_code == 0, r.output
+    before = {p.name: p.read_bytes() for p in (run / "particles").iterdir()}
+    shutil.rmtree(run / "particles")
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=50) as cluster:
+        r = CliRunner().invoke(cli, ["export", str(run), "--scheduler", cluster.scheduler_address])
+    assert r.exit_code == 0 and "exported 2 frame(s)" in r.output, r.output
+    assert {p.name: p.read_bytes() for p in (run / "particles").iterdir()} == before
+
+
 def test_workers_and_scheduler_exclude_each_other(tmp_path):
     r = CliRunner().invoke(cli, ["export", str(tmp_path), "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"])
     assert r.exit_code == 2 and "not both" in r.output
