@@ -76,7 +76,7 @@ def test_particles_are_drawn_where_the_cache_has_them(run):
 def test_mesh_targets_and_curves_are_drawn_where_the_shot_puts_them(run, tmp_path):
     import trimesh
 
-    from bubblebatch.preview.scene import scene_of
+    from bubblebatch.preview.scene import placed, scene_of
     from bubblebatch.preview.sheet import CURVE, TARGET, render_sheet
     from bubblebatch.preview.source import rows_of
     from bubblebatch.sim.session import load_run_shot
@@ -85,12 +85,13 @@ def test_mesh_targets_and_curves_are_drawn_where_the_shot_puts_them(run, tmp_pat
     mesh = tmp_path / "cube.obj"
     trimesh.creation.box(extents=(1.0, 1.0, 1.0)).export(mesh)  # unit cube about the origin
     cfg = load_run_shot(run).cfg
-    cfg["targets"] = [{"mesh": str(mesh), "position": [0.03, 0.04, 0.02], "scale": 0.008,
-                       "frame_start": None, "frame_end": None}]
+    cfg["targets"] = [{"mesh": str(mesh), "position": [0.03, 0.04, 0.02], "rotation": [0.0, 0.0, 0.0],
+                       "scale": 0.008, "frame_start": None, "frame_end": None}]
     cfg["curves"] = [{"points": [[0.004, 0.004, 0.02], [0.004, 0.056, 0.02]], "frame_start": None,
                       "frame_end": None}]
     scene = scene_of(cfg)
-    (tris, _, _), = scene.targets
+    (local, spec, _, _), = scene.targets
+    tris = placed(local, spec, 1)
     assert np.allclose(tris.reshape(-1, 3).min(0), [0.026, 0.036, 0.016])
     assert np.allclose(tris.reshape(-1, 3).max(0), [0.034, 0.044, 0.024])
     rows = rows_of(run)

@@ -93,19 +93,29 @@ class Scene:
     domain_max: np.ndarray
     up_axis: str
     fill_level: float | None
-    # (triangles (n, 3, 3) in world m, frame_start or None, frame_end or None)
-    targets: list[tuple[np.ndarray, int | None, int | None]] = field(default_factory=list)
+    # (triangles (n, 3, 3) in the target's own coordinates, its table, frame_start or None, frame_end or None)
+    targets: list[tuple[np.ndarray, dict, int | None, int | None]] = field(default_factory=list)
     # (polyline points (n, 3), frame_start, frame_end)
     curves: list[tuple[np.ndarray, int | None, int | None]] = field(default_factory=list)
     skipped_text_targets: int = 0
 
 
-def target_triangles(mesh_path: str, position, scale: float) -> np.ndarray:
-    """A target mesh's triangles placed in the world: ``position + scale * vertex``."""
+def mesh_triangles(mesh_path: str) -> np.ndarray:
+    """A mesh file's triangles (n, 3, 3), in its own coordinates."""
     import trimesh
 
-    mesh = trimesh.load(mesh_path, force="mesh")
-    return np.asarray(position, float) + float(scale) * np.asarray(mesh.triangles, float)
+    return np.asarray(trimesh.load(mesh_path, force="mesh").triangles, float)
+
+
+def placed(tris: np.ndarray, target: dict, frame: int) -> np.ndarray:
+    """A target's triangles in the world at ``frame``: position + scale R x. Keyframed placements are
+    evaluated by ``bubblebatch.geometry.placement`` where the package has it; without it a target has
+    a constant position and scale."""
+    try:
+        from ..geometry.placement import Animation
+    except ImportError:
+        return np.asarray(target["position"], float) + float(target["scale"]) * tris
+    return Animation.from_spec(target).at(frame).to_world(tris.reshape(-1, 3)).reshape(tris.shape)
 
 
 def scene_of(cfg: dict) -> Scene:
@@ -116,15 +126,18 @@ def scene_of(cfg: dict) -> Scene:
     for t in cfg.get("targets", []):
         if t.get("mesh"):
             try:
-                tris = target_triangles(t["mesh"], t["position"], t["scale"])
+                tris = mesh_triangles(t["mesh"])
             except (OSError, ValueError) as err:
                 raise UserError(f"{t['mesh']}: cannot read the target mesh ({err})") from None
-            sc.targets.append((tris, t.get("frame_start"), t.get("frame_end")))
+            sc.targets.append((tris, t, t.get("frame_start"), t.get("frame_end")))
         else:
             sc.skipped_text_targets += 1
     for c in cfg.get("curves", []):
         if c.get("points"):
-            sc.curves.append((np.asarray(c["points"], float), c.get("frame_start"), c.get("frame_end")))
+            pts = np.asarray(c["points"], float)
+            if c.get("closed"):
+                pts = np.concatenate([pts, pts[:1]])  # a loop back to the first point
+            sc.curves.append((pts, c.get("frame_start"), c.get("frame_end")))
     return sc
 
 

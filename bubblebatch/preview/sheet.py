@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.cache import read_frame
-from .scene import Scene, View, active, view, water_section
+from .scene import Scene, View, active, placed, view, water_section
 
 PANEL_PX = 200          # default panel width, pixels
 MARGIN_PX = 6
@@ -126,8 +126,9 @@ def _draw_panel(ax, sc: Scene, v: View, data, frame: int, colour_by: str, vmax: 
         elif v.depth == up:
             ax.add_patch(Rectangle((lo[v.h], lo[v.v]), span_h, span_v, color=WATER, lw=0, zorder=1))
     ax.add_patch(Rectangle((lo[v.h], lo[v.v]), span_h, span_v, fill=False, ec=DOMAIN, lw=0.8, zorder=5))
-    for tris, f0, f1 in sc.targets:
+    for local, spec, f0, f1 in sc.targets:
         on = active(frame, f0, f1)
+        tris = placed(local, spec, frame)
         # opaque and not antialiased: the projected triangles overlap and share edges, and must not add up
         ax.add_collection(PolyCollection(tris[:, :, [v.h, v.v]], facecolors=TARGET if on else TARGET_IDLE,
                                          edgecolors="none", antialiased=False, zorder=2))
