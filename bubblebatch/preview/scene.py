@@ -97,7 +97,6 @@ class Scene:
     targets: list[tuple[np.ndarray, dict, int | None, int | None]] = field(default_factory=list)
     # (polyline points (n, 3), frame_start, frame_end)
     curves: list[tuple[np.ndarray, int | None, int | None]] = field(default_factory=list)
-    skipped_text_targets: int = 0
 
 
 def mesh_triangles(mesh_path: str) -> np.ndarray:
@@ -108,18 +107,14 @@ def mesh_triangles(mesh_path: str) -> np.ndarray:
 
 
 def placed(tris: np.ndarray, target: dict, frame: int) -> np.ndarray:
-    """A target's triangles in the world at ``frame``: position + scale R x. Keyframed placements are
-    evaluated by ``bubblebatch.geometry.placement`` where the package has it; without it a target has
-    a constant position and scale."""
-    try:
-        from ..geometry.placement import Animation
-    except ImportError:
-        return np.asarray(target["position"], float) + float(target["scale"]) * tris
+    """A target's triangles in the world at ``frame``: position + scale R x, keyframes evaluated."""
+    from ..geometry.placement import Animation
+
     return Animation.from_spec(target).at(frame).to_world(tris.reshape(-1, 3)).reshape(tris.shape)
 
 
 def scene_of(cfg: dict) -> Scene:
-    """The scene of a resolved shot configuration; text targets are left out (no outline builder yet)."""
+    """The scene of a resolved shot configuration: its box, water level, targets (meshes and text) and curves."""
     dom = cfg["domain"]
     sc = Scene(np.asarray(dom["min"], float), np.asarray(dom["max"], float), dom["up_axis"],
                cfg["water"]["fill_level"])
@@ -130,8 +125,11 @@ def scene_of(cfg: dict) -> Scene:
             except (OSError, ValueError) as err:
                 raise UserError(f"{t['mesh']}: cannot read the target mesh ({err})") from None
             sc.targets.append((tris, t, t.get("frame_start"), t.get("frame_end")))
-        else:
-            sc.skipped_text_targets += 1
+        elif t.get("text"):
+            from ..geometry.text import text_mesh
+
+            tris = np.asarray(text_mesh(t["text"], t.get("font"), t["text_height"], t["text_depth"]).triangles, float)
+            sc.targets.append((tris, t, t.get("frame_start"), t.get("frame_end")))
     for c in cfg.get("curves", []):
         if c.get("points"):
             pts = np.asarray(c["points"], float)

@@ -3,7 +3,7 @@
 Air particles are discs of their radius (at least about a pixel across), coloured by bubble id or speed
 and drawn far to near; water is a filled section (the mid-depth slice of φ < 0 where the water moves,
 the flat fill level where it is still); the domain box, mesh targets (projected triangles) and curves
-(the polyline through their points) are drawn where the shot has them; text targets are not drawn yet.
+(the polyline through their points) are drawn where the shot has them.
 """
 
 from __future__ import annotations
@@ -202,9 +202,6 @@ def render_sheet(rows: list[Row], frames: list[int], views: list[str], *, size=N
         ax.set_title(title, fontsize=7, loc="left", pad=2)
         sheet.panels.append(Panel(ri, f, v, ax, 0 if d is None else len(d.particles)))
     foot = "colour: bubble id" if colour_by == "bubble" else f"colour: speed 0 to {vmax:.2f} m/s (viridis)"
-    skipped = sum(r.scene.skipped_text_targets for r in rows[:1])
-    if skipped:
-        foot += f"; {skipped} text target(s) not drawn"
     fig.text(MARGIN_PX / width, 3 / height, foot, fontsize=7, color="#555555")
     fig.canvas.draw()
     return sheet
