@@ -26,7 +26,7 @@ from bubblebatch.model.water_field import StillWater
 from bubblebatch.shot.load import parse_shot_text
 
 OUT = Path(__file__).parent / "out"
-REFERENCE = Path(__file__).parents[2] / "shared" / "reference" / "bubble_rise.csv"
+REFERENCE = Path(__file__).parents[1] / "tests" / "data" / "bubble_rise.csv"  # Fan & Tsuchiya (1990); source in its header
 TANK = """
 [domain]
 min = [-0.3, 0.0, -0.3]
@@ -118,8 +118,6 @@ def rise(d_mm: float, overrides=(), seconds: float = 0.5) -> dict:
 
 
 def reference() -> dict:
-    if not REFERENCE.exists():
-        return {}
     rows = list(csv.DictReader(ln for ln in REFERENCE.read_text().splitlines() if not ln.startswith("#")))
     return {float(r["diameter_mm"]): r for r in rows}
 

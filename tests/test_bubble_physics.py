@@ -26,7 +26,7 @@ voxel_size = 0.01
 [water]
 fill_level = 0.39
 """
-REFERENCE = Path(__file__).parents[2] / "shared" / "reference" / "bubble_rise.csv"
+REFERENCE = Path(__file__).parent / "data" / "bubble_rise.csv"  # Fan & Tsuchiya (1990); source in its header
 
 
 def bubbles_at(centres, diameters_mm, overrides=()):
@@ -54,7 +54,6 @@ def reference_band(d_mm):
     return 0.85 * u[0], 1.15 * u[1]
 
 
-@pytest.mark.skipif(not REFERENCE.exists(), reason="needs ../shared/reference/bubble_rise.csv")
 @pytest.mark.parametrize("d_mm", [3.0, 6.0, 12.0])
 def test_a_calibrated_bubble_rises_at_the_measured_terminal_velocity(d_mm):
     state, stage = bubbles_at([[0, 0.02, 0]], [d_mm])
