@@ -88,3 +88,54 @@ def test_readme_shot_reference_is_generated_from_the_schema():
 
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     assert markdown() in readme, "README's shot reference is stale: run `make reference`"
+
+
+def test_relations_are_checked_even_when_keys_are_wrong():
+    """Both kinds of mistakes come back in one round: a bad value and a broken relation between keys."""
+    ps = problems('[shot]\nframe_start = 10\nframe_end = 5\n[bubbles]\npressure_k = -1\n'
+                  '[[emitters]]\nposition = [5.0, 0.1, 0.1]\nrate = "many"\n')
+    assert len(ps) == 4, ps
+    assert any("bubbles.pressure_k: must be ≥ 0 (got -1)" in p for p in ps)
+    assert any("emitters[0].rate: must be a number (got 'many')" in p for p in ps)
+    assert any("shot.frame_end: must be ≥ shot.frame_start = 10 (got 5)" in p for p in ps)
+    assert any("emitters[0].position: emitter lies outside the domain" in p for p in ps)
+
+
+def _every_section_doc() -> dict:
+    """A document with every section and one table of each array, which breaks one relation
+    (shot.frame_end < shot.frame_start) and nothing else."""
+    return {"shot": {"frame_start": 10, "frame_end": 5},
+            "domain": {"min": [0.0, 0.0, 0.0], "max": [0.2, 0.3, 0.2]},
+            "water": {"fill_level": 0.2},
+            "emitters": [{"type": "sphere", "position": [0.1, 0.1, 0.1], "radius": 0.01, "size": "uniform",
+                          "frame_start": 10, "frame_end": 12}],
+            "targets": [{"text": "hi", "frame_start": 11, "frame_end": 12}],
+            "curves": [{"points": [[0.1, 0.0, 0.1], [0.1, 0.2, 0.1]], "frame_start": 10}],
+            "output": {}, "solver": {}, "bubbles": {}}
+
+
+@pytest.mark.parametrize("section, key", [(s.name, k.name) for s in SECTIONS for k in s.keys])
+def test_a_wrong_value_in_any_key_is_reported_beside_the_relation_problems(section, key, tmp_path):
+    """No value, however wrong, stops the relation checks or crashes them: every key in turn holds a
+    table where a value belongs, and the broken relation elsewhere is still reported."""
+    from bubblebatch.shot.validate import validate_document
+
+    doc = _every_section_doc()
+    table = doc[section][0] if isinstance(doc[section], list) else doc[section]
+    table[key] = {"not": "a value"}
+    _, ps = validate_document(doc, tmp_path)
+    where = f"{section}[0].{key}" if isinstance(doc[section], list) else f"{section}.{key}"
+    assert any(p.startswith(f"{where}: ") for p in ps), ps
+    if (section, key) not in (("shot", "frame_start"), ("shot", "frame_end")):
+        assert "shot.frame_end: must be ≥ shot.frame_start = 10 (got 5)" in ps, ps
+    assert len(ps) == len(set(ps))
+
+
+def test_an_array_entry_that_is_not_a_table_is_named(tmp_path):
+    from bubblebatch.shot.validate import validate_document
+
+    doc = _every_section_doc()
+    doc["emitters"].append(3)
+    _, ps = validate_document(doc, tmp_path)
+    assert "emitters[1]: must be a table, written [[emitters]] (got 3)" in ps
+    assert "shot.frame_end: must be ≥ shot.frame_start = 10 (got 5)" in ps

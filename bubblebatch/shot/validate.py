@@ -106,7 +106,8 @@ def _did_you_mean(name: str, options) -> str:
     return f"; did you mean '{close[0]}'?" if close else ""
 
 
-def _validate_table(sec: Section, where: str, table: dict, problems: list[str]) -> dict:
+def _validate_table(sec: Section, where: str, table: dict, problems: list[str], bad: set[str]) -> dict:
+    """The table's values with defaults filled in; the ``where.key`` of each value that failed goes into ``bad``."""
     out = {}
     for name, value in table.items():
         if name not in sec.by_name:
@@ -116,9 +117,11 @@ def _validate_table(sec: Section, where: str, table: dict, problems: list[str]) 
             value, problem = _check_value(key, table[key.name])
             if problem:
                 problems.append(f"{where}.{key.name}: {problem} (got {_show(table[key.name])})")
+                bad.add(f"{where}.{key.name}")
             out[key.name] = value
         elif key.default is REQUIRED:
             problems.append(f"{where}.{key.name}: is required (got nothing)")
+            bad.add(f"{where}.{key.name}")
             out[key.name] = None
         else:
             d = key.default
@@ -130,9 +133,11 @@ def validate_document(doc: dict, shot_dir: Path) -> tuple[dict, list[str]]:
     """Fill defaults, check types and ranges and the relations between keys.
 
     Returns the resolved configuration (paths absolute) and the list of problems (without the file
-    prefix, which the caller adds).
+    prefix, which the caller adds). Every problem is reported in one pass: a relation between keys is
+    checked whenever the values it reads passed their own checks.
     """
     problems: list[str] = []
+    bad: set[str] = set()
     cfg: dict[str, Any] = {}
     for name, value in doc.items():
         if name not in SECTION_BY_NAME:
@@ -140,17 +145,24 @@ def validate_document(doc: dict, shot_dir: Path) -> tuple[dict, list[str]]:
     for sec in SECTIONS:
         raw = doc.get(sec.name, [] if sec.array else {})
         if sec.array:
-            if isinstance(raw, dict):
+            if not isinstance(raw, list):
                 problems.append(f"{sec.name}: must be an array of tables, written [[{sec.name}]]")
                 raw = []
-            cfg[sec.name] = [_validate_table(sec, f"{sec.name}[{i}]", t, problems) for i, t in enumerate(raw)]
+            tables = []
+            for i, t in enumerate(raw):
+                where = f"{sec.name}[{i}]"
+                if not isinstance(t, dict):
+                    problems.append(f"{where}: must be a table, written [[{sec.name}]] (got {_show(t)})")
+                    bad.add(where)  # its defaults stand in, and no relation reads them
+                    t = {}
+                tables.append(_validate_table(sec, where, t, [] if where in bad else problems, bad))
+            cfg[sec.name] = tables
         else:
             if not isinstance(raw, dict):
                 problems.append(f"{sec.name}: must be a table, written [{sec.name}]")
                 raw = {}
-            cfg[sec.name] = _validate_table(sec, sec.name, raw, problems)
-    if not problems:
-        _check_relations(cfg, shot_dir, problems)
+            cfg[sec.name] = _validate_table(sec, sec.name, raw, problems, bad)
+    _check_relations(cfg, shot_dir, problems, bad)
     return cfg, problems
 
 
@@ -180,96 +192,118 @@ def _closed_mesh_problem(path: str) -> str | None:
     return None
 
 
-def _check_relations(cfg: dict, shot_dir: Path, problems: list[str]) -> None:
-    shot, dom = cfg["shot"], cfg["domain"]
+def _check_relations(cfg: dict, shot_dir: Path, problems: list[str], bad: set[str]) -> None:
+    """The checks between keys; each runs only when the values it reads passed their own checks (``bad``
+    holds the ``section.key`` of those that did not, or a whole ``section[i]``)."""
     import re
-    if not re.fullmatch(r"[A-Za-z0-9_-]+", shot["name"]):
+
+    def ok(*keys: str) -> bool:
+        return not any(k in bad or k.split(".")[0] in bad for k in keys)
+
+    shot, dom = cfg["shot"], cfg["domain"]
+    if ok("shot.name") and not re.fullmatch(r"[A-Za-z0-9_-]+", shot["name"]):
         problems.append(f"shot.name: may hold only letters, digits, '_' and '-' (got {_show(shot['name'])})")
-    if shot["frame_end"] < shot["frame_start"]:
+    frames_ok = ok("shot.frame_start", "shot.frame_end")
+    if frames_ok and shot["frame_end"] < shot["frame_start"]:
         problems.append(f"shot.frame_end: must be ≥ shot.frame_start = {shot['frame_start']} "
                         f"(got {shot['frame_end']})")
     lo, hi = dom["min"], dom["max"]
-    if any(a >= b for a, b in zip(lo, hi)):
+    box_ok = ok("domain.min", "domain.max")
+    if box_ok and any(a >= b for a, b in zip(lo, hi)):
         problems.append(f"domain.max: must be above domain.min in every axis (got {hi} vs {lo})")
-        return
-    cells = math.prod(max(1, math.ceil((b - a) / dom["voxel_size"])) for a, b in zip(lo, hi))
-    need_gb = cells * BYTES_PER_CELL / 2**30
-    if need_gb > dom["memory_limit_gb"]:
-        problems.append(f"domain.voxel_size: the grid would need about {need_gb:.1f} GiB ({cells:,} cells), above "
-                        f"domain.memory_limit_gb = {dom['memory_limit_gb']:g} (got {dom['voxel_size']:g})")
-    up = "xyz".index(dom["up_axis"])
+        box_ok = False
+    if box_ok and ok("domain.voxel_size", "domain.memory_limit_gb"):
+        cells = math.prod(max(1, math.ceil((b - a) / dom["voxel_size"])) for a, b in zip(lo, hi))
+        need_gb = cells * BYTES_PER_CELL / 2**30
+        if need_gb > dom["memory_limit_gb"]:
+            problems.append(f"domain.voxel_size: the grid would need about {need_gb:.1f} GiB ({cells:,} cells), "
+                            f"above domain.memory_limit_gb = {dom['memory_limit_gb']:g} (got {dom['voxel_size']:g})")
     w = cfg["water"]
-    if w["fill_level"] is not None and not lo[up] <= w["fill_level"] <= hi[up]:
-        problems.append(f"water.fill_level: must lie inside the domain along {dom['up_axis']}, "
-                        f"{lo[up]:g}..{hi[up]:g} (got {w['fill_level']:g})")
-    if w["air_density"] >= w["density"]:
+    if box_ok and ok("domain.up_axis", "water.fill_level") and w["fill_level"] is not None:
+        up = "xyz".index(dom["up_axis"])
+        if not lo[up] <= w["fill_level"] <= hi[up]:
+            problems.append(f"water.fill_level: must lie inside the domain along {dom['up_axis']}, "
+                            f"{lo[up]:g}..{hi[up]:g} (got {w['fill_level']:g})")
+    if ok("water.air_density", "water.density") and w["air_density"] >= w["density"]:
         problems.append(f"water.air_density: must be below water.density = {w['density']:g} "
                         f"(got {w['air_density']:g})")
     for key in ("meshes", "colliders"):
+        if not ok(f"water.{key}"):
+            continue
         for i, m in enumerate(w[key]):
             w[key][i] = _resolve(shot_dir, m)
             why = _closed_mesh_problem(w[key][i])
             if why:
                 problems.append(f"water.{key}[{i}]: {why} (got {w[key][i]})")
-    for i, b in enumerate(w["boxes"]):
-        if not (_inside(b[0], lo, hi) and _inside(b[1], lo, hi)):
-            problems.append(f"water.boxes[{i}]: must lie inside the domain {lo}..{hi} (got {b})")
+    if box_ok and ok("water.boxes"):
+        for i, b in enumerate(w["boxes"]):
+            if not (_inside(b[0], lo, hi) and _inside(b[1], lo, hi)):
+                problems.append(f"water.boxes[{i}]: must lie inside the domain {lo}..{hi} (got {b})")
 
     def frame_window(where: str, t: dict):
-        for k in ("frame_start", "frame_end"):
-            if t[k] is not None and not shot["frame_start"] <= t[k] <= shot["frame_end"] + 1_000_000:
+        keys = [k for k in ("frame_start", "frame_end") if t[k] is not None and ok(f"{where}.{k}")]
+        for k in keys:
+            if frames_ok and not shot["frame_start"] <= t[k] <= shot["frame_end"] + 1_000_000:
                 problems.append(f"{where}.{k}: must be ≥ shot.frame_start = {shot['frame_start']} (got {t[k]})")
-        if t["frame_start"] is not None and t["frame_end"] is not None and t["frame_end"] < t["frame_start"]:
+        if len(keys) == 2 and t["frame_end"] < t["frame_start"]:
             problems.append(f"{where}.frame_end: must be ≥ {where}.frame_start (got {t['frame_end']})")
+
+    def mesh_file(where: str, t: dict):
+        if t["mesh"] is not None and ok(f"{where}.mesh"):
+            t["mesh"] = _resolve(shot_dir, t["mesh"])
+            if not Path(t["mesh"]).is_file():
+                problems.append(f"{where}.mesh: file not found (got {t['mesh']})")
 
     for i, e in enumerate(cfg["emitters"]):
         where = f"emitters[{i}]"
-        if not e["name"]:
+        if not ok(where):
+            continue
+        if not e["name"] and ok(f"{where}.name"):
             e["name"] = f"emitter{i}"
         frame_window(where, e)
-        kind = e["type"]
-        if kind in ("point", "sphere"):
+        kind = e["type"] if ok(f"{where}.type") else None
+        if kind in ("point", "sphere") and ok(f"{where}.position"):
             if e["position"] is None:
                 problems.append(f"{where}.position: is required for a {kind} emitter (got nothing)")
-            elif not _inside(e["position"], lo, hi):
+            elif box_ok and not _inside(e["position"], lo, hi):
                 problems.append(f"{where}.position: emitter lies outside the domain {lo}..{hi} (got {e['position']})")
-            elif kind == "sphere" and not (_inside([c - e["radius"] for c in e["position"]], lo, hi)
-                                           and _inside([c + e["radius"] for c in e["position"]], lo, hi)):
+            elif box_ok and kind == "sphere" and ok(f"{where}.radius") and not (
+                    _inside([c - e["radius"] for c in e["position"]], lo, hi)
+                    and _inside([c + e["radius"] for c in e["position"]], lo, hi)):
                 problems.append(f"{where}.radius: sphere emitter reaches outside the domain (got {e['radius']:g})")
-        elif kind == "box":
+        elif kind == "box" and ok(f"{where}.min", f"{where}.max"):
             if e["min"] is None or e["max"] is None:
                 problems.append(f"{where}.min: a box emitter needs min and max (got {e['min']}, {e['max']})")
             elif any(a >= b for a, b in zip(e["min"], e["max"])):
                 problems.append(f"{where}.max: must be above {where}.min in every axis (got {e['max']})")
-            elif not (_inside(e["min"], lo, hi) and _inside(e["max"], lo, hi)):
+            elif box_ok and not (_inside(e["min"], lo, hi) and _inside(e["max"], lo, hi)):
                 problems.append(f"{where}.min: box emitter lies outside the domain {lo}..{hi} "
                                 f"(got {e['min']}..{e['max']})")
-        elif kind == "mesh":
-            if e["mesh"] is None:
-                problems.append(f"{where}.mesh: is required for a mesh emitter (got nothing)")
-        if e["mesh"] is not None:
-            e["mesh"] = _resolve(shot_dir, e["mesh"])
-            if not Path(e["mesh"]).is_file():
-                problems.append(f"{where}.mesh: file not found (got {e['mesh']})")
-        if e["size"] != "fixed" and e["diameter_max_mm"] < e["diameter_min_mm"]:
+        elif kind == "mesh" and ok(f"{where}.mesh") and e["mesh"] is None:
+            problems.append(f"{where}.mesh: is required for a mesh emitter (got nothing)")
+        mesh_file(where, e)
+        if (ok(f"{where}.size", f"{where}.diameter_min_mm", f"{where}.diameter_max_mm") and e["size"] != "fixed"
+                and e["diameter_max_mm"] < e["diameter_min_mm"]):
             problems.append(f"{where}.diameter_max_mm: must be ≥ diameter_min_mm = {e['diameter_min_mm']:g} "
                             f"(got {e['diameter_max_mm']:g})")
     for i, t in enumerate(cfg["targets"]):
         where = f"targets[{i}]"
+        if not ok(where):
+            continue
         frame_window(where, t)
-        if (t["mesh"] is None) == (t["text"] is None):
+        if ok(f"{where}.mesh", f"{where}.text") and (t["mesh"] is None) == (t["text"] is None):
             problems.append(f"{where}.mesh: give exactly one of mesh or text (got mesh={t['mesh']!r}, "
                             f"text={t['text']!r})")
-        if t["mesh"] is not None:
-            t["mesh"] = _resolve(shot_dir, t["mesh"])
-            if not Path(t["mesh"]).is_file():
-                problems.append(f"{where}.mesh: file not found (got {t['mesh']})")
+        mesh_file(where, t)
     for i, c in enumerate(cfg["curves"]):
         where = f"curves[{i}]"
+        if not ok(where):
+            continue
         frame_window(where, c)
-        if c["points"] is not None and len(c["points"]) < 2:
+        if ok(f"{where}.points") and c["points"] is not None and len(c["points"]) < 2:
             problems.append(f"{where}.points: needs at least two points (got {len(c['points'])})")
     out = cfg["output"]
-    out["dir"] = _resolve(shot_dir, out["dir"] if out["dir"] is not None else f"runs/{shot['name']}")
-    if out["voxel_size"] is None:
+    if ok("output.dir", "shot.name"):
+        out["dir"] = _resolve(shot_dir, out["dir"] if out["dir"] is not None else f"runs/{shot['name']}")
+    if out["voxel_size"] is None and ok("bubbles.particle_radius"):
         out["voxel_size"] = cfg["bubbles"]["particle_radius"] / 1.5
