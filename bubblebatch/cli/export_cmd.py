@@ -31,9 +31,9 @@ def _export_one(args):
 @threads_option
 def command(run_dir, frames, formats, voxel_size, up, threads):
     """Write exports for RUN_DIR's cached frames, frames in parallel."""
+    from ..errors import UserError
     from ..io.cache import cache_path, cached_frames
     from ..io.exports import FORMATS, formats_for
-    from ..shot.errors import UserError
     from ..sim.session import load_run_shot
 
     run = Path(run_dir)

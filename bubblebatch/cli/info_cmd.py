@@ -57,7 +57,7 @@ def _h5_lines(path: Path) -> list[str]:
         d = cache.read_frame(path)
         return [f"frame cache {path}: frame {d.frame}, time {d.time:.6g} s, {len(d.particles)} particles, "
                 f"{len(set(d.particles.bubble.tolist()))} bubbles, grids {sorted(d.grids) or 'none'}"]
-    from ..shot.errors import UserError
+    from ..errors import UserError
 
     raise UserError(f"{path}: HDF5 file is not a bubblebatch checkpoint or frame cache")
 
@@ -66,7 +66,7 @@ def _h5_lines(path: Path) -> list[str]:
 @click.argument("path", type=click.Path(exists=False))
 def command(path):
     """Summarise PATH: a run directory, a checkpoint (.h5), a frame cache (.h5) or a VDB file."""
-    from ..shot.errors import UserError
+    from ..errors import UserError
 
     p = Path(path)
     if not p.exists():

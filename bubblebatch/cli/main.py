@@ -9,13 +9,12 @@ import traceback
 import click
 
 from .. import __version__
-from ..shot.errors import UserError
-
-EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_STOPPED = 0, 1, 2, 3
+from ..errors import EXIT_ERROR, UserError
 
 
 class _Group(click.Group):
-    """Turns errors into one line and an exit code: bad input 2, unexpected 1 (traceback only with -v)."""
+    """Turns errors into one line and an exit code (``bubblebatch.errors``): bad input the error's own
+    code (2), unexpected 1 (traceback only with -v)."""
 
     def invoke(self, ctx):
         try:
@@ -23,7 +22,7 @@ class _Group(click.Group):
         except UserError as err:
             for line in str(err).splitlines():
                 click.echo(f"error: {line}", err=True)
-            ctx.exit(EXIT_BAD_INPUT)
+            ctx.exit(err.exit_code)
         except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
         except Exception as err:  # noqa: BLE001 - the last line of defence

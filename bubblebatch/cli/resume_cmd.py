@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from ..errors import EXIT_STOPPED
 from .options import apply_threads, parse_frames, threads_option
 
 
@@ -27,5 +28,5 @@ def command(ctx, run_dir, frames, force, threads):
     result = resume_run(Path(run_dir), frame_end=hi, force=force, progress=Progress(enabled=ctx.obj["quiet"] == 0))
     if result.state == "stopped":
         click.echo(f"stopped at frame {result.frame}; continue with: bubblebatch resume {run_dir}", err=True)
-        ctx.exit(3)
+        ctx.exit(EXIT_STOPPED)
     click.echo(f"done: frame {result.frame} in {run_dir}")

@@ -6,6 +6,7 @@ import logging
 
 import click
 
+from ..errors import EXIT_STOPPED
 from .options import apply_threads, parse_frames, set_option, threads_option
 
 log = logging.getLogger("bubblebatch")
@@ -40,7 +41,7 @@ def command(ctx, shot_file, out_dir, frames, overwrite, threads, overrides):
     run_dir = shot.cfg["output"]["dir"]
     if result.state == "stopped":
         click.echo(f"stopped at frame {result.frame}; continue with: bubblebatch resume {run_dir}", err=True)
-        ctx.exit(3)
+        ctx.exit(EXIT_STOPPED)
     click.echo(f"done: frames {shot.cfg['shot']['frame_start']}-{result.frame} in {run_dir}")
     from pathlib import Path
 

@@ -20,7 +20,7 @@ import numpy as np
 from .. import __version__
 from ..model.particles import FIELDS, AirParticles
 from ..model.state import Clock, Counters, EmitterState, SimState
-from ..shot.errors import UserError
+from ..errors import UserError
 from .atomic import atomic_path
 
 FORMAT = "bubblebatch-checkpoint"

@@ -9,7 +9,7 @@ import shutil
 import time
 from pathlib import Path
 
-from ..shot.errors import UserError
+from ..errors import UserError
 from .atomic import write_text_atomic
 
 OWN_FILES = ("run.json", "shot.toml", "status.json", "stats.jsonl")

@@ -1,12 +1,8 @@
-"""Errors that carry one clear line for the user (exit code 2, no traceback)."""
+"""Problems in a shot file, each one line ``file: section.key: what (got …)`` (exit code 2, no traceback)."""
 
 from __future__ import annotations
 
-
-class UserError(Exception):
-    """Bad input: the message is printed as is and the process exits with code 2."""
-
-    exit_code = 2
+from ..errors import UserError
 
 
 class ShotError(UserError):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..io import checkpoint, rundir
 from ..io.cache import cache_path
-from ..shot.errors import UserError
+from ..errors import UserError
 from ..shot.load import parse_shot_text, toml_string
 from .plan import plan_warnings, stage_plan
 from .progress import Progress
