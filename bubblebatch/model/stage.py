@@ -2,11 +2,15 @@
 
 A time step reads as a short list of stages (emit, bubble forces and integration, burst, water, ...).
 The run loop asks every stage for its largest stable substep and then advances each in order.
+
+Every stage is a :class:`Stage`. A stage may also provide any of the optional hooks, each declared
+below as its own protocol, which the run loop tests with ``isinstance``: :class:`KeepsOwnArrays`,
+:class:`GridSource` and :class:`ChecksFinite`.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from .state import SimState
 
@@ -27,7 +31,25 @@ class Stage(Protocol):
         """Numbers for this frame's ``stats.jsonl`` line; the stage resets its counters afterwards."""
 
 
-# Optional hooks a stage may also provide (the run loop looks for them):
-#   sync_state(state)  put working arrays the stage keeps to itself into ``state`` (before a checkpoint)
-#   frame_grids()      (grids, placement) for the frame cache and the VDB export (the water)
-#   finite() -> bool   False when the stage's own arrays hold NaN/Inf (the run stops, skipping its checkpoint)
+@runtime_checkable
+class KeepsOwnArrays(Protocol):
+    """A stage whose working arrays live outside ``SimState`` between substeps (the water solver)."""
+
+    def sync_state(self, state: SimState) -> None:
+        """Put the working arrays into ``state`` (the run loop calls it before every checkpoint)."""
+
+
+@runtime_checkable
+class GridSource(Protocol):
+    """A stage with grids for the frame cache and the VDB export (the water)."""
+
+    def frame_grids(self) -> tuple[dict, dict]:
+        """(name -> array, metadata such as ``grid_origin`` and ``grid_dx``) of the frame just finished."""
+
+
+@runtime_checkable
+class ChecksFinite(Protocol):
+    """A stage that can tell when its own arrays went bad."""
+
+    def finite(self) -> bool:
+        """False when the stage's own arrays hold NaN/Inf (the run stops, skipping its checkpoint)."""

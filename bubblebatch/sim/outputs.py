@@ -6,6 +6,7 @@ from pathlib import Path
 
 from ..io.cache import FrameData, cache_path, write_frame
 from ..io.exports import export_frame, formats_for
+from ..model.stage import GridSource
 from ..model.state import SimState
 
 
@@ -21,7 +22,7 @@ class FrameWriter:
         self.run_dir = Path(run_dir)
         self.meta = frame_meta(self.cfg)
         self.formats = formats_for(self.cfg["output"])
-        self.grid_sources = [s for s in stages if hasattr(s, "frame_grids")]
+        self.grid_sources = [s for s in stages if isinstance(s, GridSource)]
 
     def write(self, state: SimState) -> None:
         out = self.cfg["output"]

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import checkpoint, rundir
+from ..model.stage import ChecksFinite, KeepsOwnArrays
 from ..model.state import Clock, SimState
 from ..bubbles.emit import new_emitter_states
 from .outputs import FrameWriter
@@ -80,7 +81,7 @@ class Simulation:
     def sync_state(self) -> None:
         """Stages that keep their own working arrays (the water solver) put them into the state."""
         for s in self.stages:
-            if hasattr(s, "sync_state"):
+            if isinstance(s, KeepsOwnArrays):
                 s.sync_state(self.state)
 
     def _checkpoint(self) -> Path:
@@ -190,5 +191,5 @@ class Simulation:
         if len(p) and not (np.isfinite(p.x).all() and np.isfinite(p.v).all()):
             raise SimulationDiverged(f"frame {frame}: particle positions or velocities became NaN/Inf")
         for s in self.stages:
-            if hasattr(s, "finite") and not s.finite():
+            if isinstance(s, ChecksFinite) and not s.finite():
                 raise SimulationDiverged(f"frame {frame}: the {s.name} state became NaN/Inf")
