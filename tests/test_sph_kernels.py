@@ -1,6 +1,6 @@
 """SPH kernels and neighbour search: each Numba kernel against a plain NumPy reference, plus the
-kernel properties (partition of unity, zero gradient sum, W >= 0, antisymmetric gradient) and
-momentum conservation of the pair forces."""
+kernel properties (partition of unity, zero gradient sum, W >= 0) and the pair forces' antisymmetry
+and momentum conservation."""
 
 from __future__ import annotations
 
@@ -66,15 +66,29 @@ def test_partition_of_unity_and_zero_gradient_sum_inside_a_uniform_block():
     assert np.abs(vol * grad.sum(0)).max() < 1e-9 / s
 
 
-def test_kernel_gradient_is_antisymmetric():
-    H = 2e-3
+@pytest.mark.parametrize("cohesion", [0.0, 1.3], ids=["pressure", "pressure+cohesion"])
+def test_pair_force_is_antisymmetric_between_particles_of_different_radii(cohesion):
+    """The symmetrised gradient (grad W(x_ij, H_i) + grad W(x_ij, H_j)) / 2 of eq. (3), through the force
+    kernel itself: for a lone pair of particles with different supports and densities, f_ij = -f_ji."""
     rng = np.random.default_rng(1)
-    for _ in range(20):
-        xi, xj = rng.uniform(0, H, 3), rng.uniform(0, H, 3)
-        r = np.linalg.norm(xi - xj)
-        g_ij = kernels.cubic_dw(r, H) * (xi - xj) / r
-        g_ji = kernels.cubic_dw(r, H) * (xj - xi) / r
-        assert np.array_equal(g_ij, -g_ji)
+    checked = 0
+    for _ in range(40):
+        radius = rng.uniform(0.3e-3, 0.8e-3, 2)
+        support = 4 * radius
+        x = np.array([[0.0, 0.0, 0.0], rng.normal(size=3)])
+        x[1] *= rng.uniform(0.05, 0.99) * support.max() / np.linalg.norm(x[1])
+        mass = 1.2 * (2 * radius) ** 3
+        nb = neighbours.find_neighbours(x, support)
+        rho = sph.density(x, mass, support, nb.offsets, nb.indices)
+        f = sph.pressure_cohesion_force(x, mass, rho, support, nb.offsets, nb.indices, 500.0, cohesion, 1.2)
+        r = np.linalg.norm(x[1])
+        if r >= support.min():  # only one of the two kernels reaches: the case an unsymmetrised one gets wrong
+            checked += 1
+        assert np.abs(f[0]).max() > 0
+        np.testing.assert_allclose(f[0], -f[1], rtol=1e-13, atol=0)
+        # along the line of centres, as a central pair force must be
+        assert np.linalg.norm(np.cross(f[0], x[1])) <= 1e-12 * np.linalg.norm(f[0]) * r
+    assert checked >= 5
 
 
 @pytest.mark.parametrize("adaptive", [False, True])
