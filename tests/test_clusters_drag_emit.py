@@ -111,10 +111,23 @@ def test_tomiyama_gives_the_reference_terminal_velocity_for_6mm():
 
 def test_rate_accumulator_is_exact_over_many_substeps():
     es = EmitterState()
-    total = sum(emit.bubbles_due(es, 37.0, 1 / 960) for _ in range(960))
-    assert total in (36, 37)
+    assert sum(emit.bubbles_due(es, 37.0, 1 / 960) for _ in range(960)) == 37
     es2 = EmitterState()
     assert sum(emit.bubbles_due(es2, 37.0, 1 / 3) for _ in range(3)) == 37
+
+
+@pytest.mark.parametrize("steps_per_unit, unit_s", [(7, 1.0), (13, 1 / 24), (10, 3.0)],
+                         ids=["dt=1/7s", "dt=1/312s", "dt=0.3s"])
+def test_rate_accumulator_owes_exactly_floor_rate_times_t_after_every_substep(steps_per_unit, unit_s):
+    """dt that does not divide the second: after k substeps of dt = unit_s / steps_per_unit, exactly
+    floor(37 k dt) bubbles are due (in exact arithmetic), none dropped where 37 k dt is a whole number."""
+    from fractions import Fraction
+
+    es, total = EmitterState(), 0
+    dt = Fraction(unit_s).limit_denominator(1000) / steps_per_unit
+    for k in range(1, 40 * steps_per_unit + 1):
+        total += emit.bubbles_due(es, 37.0, float(dt))
+        assert total == math.floor(37 * k * dt), (k, total)
 
 
 def test_packed_bubbles_hold_their_volume_and_at_least_min_particles():
