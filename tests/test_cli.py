@@ -125,10 +125,18 @@ def test_info_summarises_a_run_a_checkpoint_and_a_frame_cache(tiny_shot, tmp_pat
 
 
 def test_resume_when_already_done_is_a_no_op(tiny_shot, tmp_path):
+    """Nothing is simulated, written, rewritten or removed: every file keeps its bytes and its mtime."""
     out = tmp_path / "out"
     assert invoke("-q", "simulate", str(tiny_shot), "--out", str(out), "--frames", "1:3").exit_code == 0
+
+    def snapshot():
+        return {p.relative_to(out): (p.stat().st_mtime_ns, p.read_bytes()) for p in out.rglob("*") if p.is_file()}
+
+    before = snapshot()
     r = invoke("resume", str(out))
     assert r.exit_code == 0, r.output
+    assert "nothing to do" in r.output and "done: frame 3" in r.output, r.output
+    assert snapshot() == before
 
 
 def test_sigterm_writes_a_checkpoint_and_exits_3_and_resume_finishes(tmp_path):
@@ -137,9 +145,12 @@ def test_sigterm_writes_a_checkpoint_and_exits_3_and_resume_finishes(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "bubblebatch", "simulate", str(shot), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.time() + 120
-    while time.time() < deadline and not list((out / "cache").glob("*.0003.h5")) if (out / "cache").exists() \
-            else time.time() < deadline:
+    while time.time() < deadline and proc.poll() is None and not list(out.glob("cache/*.0003.h5")):
         time.sleep(0.2)
+    if proc.poll() is not None or not list(out.glob("cache/*.0003.h5")):
+        proc.kill()
+        output, _ = proc.communicate(timeout=60)
+        pytest.fail(f"frame 3 was not written within 120 s of a running simulation (exit {proc.returncode}):\n{output}")
     proc.send_signal(signal.SIGTERM)
     output, _ = proc.communicate(timeout=120)
     assert proc.returncode == 3, output
@@ -147,6 +158,8 @@ def test_sigterm_writes_a_checkpoint_and_exits_3_and_resume_finishes(tmp_path):
     status = json.loads((out / "status.json").read_text())
     assert status["state"] == "stopped" and status["last_checkpoint"]
     frame = status["frame"]
+    assert 3 <= frame < 400  # stopped after the frame it waited for, long before the end
+    assert (out / "checkpoints" / status["last_checkpoint"]).is_file()
     r = invoke("-q", "resume", str(out), "--frames", f":{frame + 1}")
     assert r.exit_code == 0, r.output
     assert json.loads((out / "status.json").read_text())["frame"] == frame + 1
