@@ -15,7 +15,7 @@ from bubblebatch.jit import set_threads
 R_P = 1.0e-3                          # half the packing spacing, m
 S = 2 * R_P                           # packing spacing
 DX = R_P / 1.5                        # the shot default voxel
-R_V = R_P * (6 / np.pi) ** (1 / 3)    # radius of the sphere of one cell's volume S^3 (what io.exports passes)
+R_V = R_P * (6 / np.pi) ** (1 / 3)    # radius of the sphere of one cell's volume S^3 (what export.frame passes)
 ANISO = dict(method="anisotropic")
 
 
@@ -312,7 +312,8 @@ def test_an_oblate_ellipsoid_keeps_its_axes_and_its_volume(seed):
     ext = np.array([crossing(ls, d) for d in axes])
     assert np.abs(ext - exact).max() < 1.5 * DX, (ext - exact) / DX
     assert ext[4:].mean() / ext[:4].mean() == pytest.approx(0.5, abs=0.04)
-    assert ls.inside_volume() == pytest.approx(4 / 3 * np.pi * a * a * c, rel=0.10)
+    # measured -3.2 % (seed 0) and -0.8 % (seed 1); 5 % leaves room for the lattice's rotation
+    assert ls.inside_volume() == pytest.approx(4 / 3 * np.pi * a * a * c, rel=0.05)
 
 
 def test_smoothing_shrinks_a_coarse_bubble():
@@ -326,21 +327,19 @@ def test_smoothing_shrinks_a_coarse_bubble():
 
 
 def test_lone_particle_is_a_sphere_of_nine_tenths_its_radius():
+    """The module docstring's claim, read off the output: the voxels within half a voxel of the zero set
+    put it at 0.905 r from the particle (measured mean 0.901 r), each within 0.12 voxel (measured 0.1)."""
     c = np.array([[0.3e-3, -0.2e-3, 0.1e-3]])
-    ls = particle_level_set(c, 2 * R_P, DX, **ANISO)
-    # kernel support k_n R = 0.25 * 6 r = 1.5 r; f = V sigma det G (1 - q)^3 = (105/16) u^3 (1 - q)^3 = 1/2
-    # with u = r / (1.5 r), q = (d / 1.5 r)^2: radius 0.905 r
-    u = 1 / 1.5
-    q = 1 - (0.5 / ((105 / 16) * u**3)) ** (1 / 3)
-    radius = np.sqrt(q) * 1.5 * 2 * R_P
-    assert radius == pytest.approx(0.905 * 2 * R_P, rel=0.01)
+    r = 2 * R_P
+    ls = particle_level_set(c, r, DX, **ANISO)
     a = np.stack(np.meshgrid(*[np.arange(TILE)] * 3, indexing="ij"), -1).reshape(1, -1, 3)
     ijk = (ls.origins[:, None, :].astype(np.int64) + a).reshape(-1, 3)
     v = ls.values.reshape(-1)
-    exact = np.linalg.norm(ijk * DX - c, axis=1) - radius
-    near = np.abs(exact) < 0.5 * DX
+    near = np.abs(v) < 0.5 * DX
+    radius = np.linalg.norm(ijk[near] * DX - c, axis=1) - v[near]
     assert near.sum() > 50
-    assert np.abs(v[near] - exact[near]).max() < 0.12 * DX
+    assert radius.mean() == pytest.approx(0.905 * r, abs=0.01 * r)
+    assert np.abs(radius - 0.905 * r).max() < 0.12 * DX
 
 
 def test_separate_bubbles_stay_separate():

@@ -183,12 +183,6 @@ def test_zb_kernel_matches_brute_force(grouped):
     np.testing.assert_allclose(phi, ref, rtol=1e-6, atol=1e-6 * R_P)
 
 
-def test_zb_weight_is_zhu_bridson_kernel():
-    q = np.linspace(0.0, 1.5, 31)
-    got = np.array([L._zb_weight(v) for v in q])
-    np.testing.assert_allclose(got, np.maximum(0.0, 1.0 - q) ** 3, rtol=1e-15, atol=0)
-
-
 def _random_tiles(seed):
     """A cluster of tiles (some absent) holding a smooth field with sign changes, for the stencil kernels."""
     rng = np.random.default_rng(seed)
@@ -297,9 +291,43 @@ def test_packed_ball_is_a_sphere_of_its_radius(ball):
 def test_packed_ball_encloses_its_volume(ball):
     radius, x, ls = ball
     assert len(ls.interior) > 0                       # the deep inside is tiles without values
-    assert ls.inside_volume() == pytest.approx(4 / 3 * np.pi * radius**3, rel=0.10)
-    # and the particles' own volume, (2r)^3 each, to 5 %
-    assert ls.inside_volume() == pytest.approx(len(x) * (2 * R_P) ** 3, rel=0.05)
+    # an axis-aligned lattice ball: its particles' own volume, (2r)^3 each, to 3 % (measured -2.2 %)
+    assert ls.inside_volume() == pytest.approx(len(x) * (2 * R_P) ** 3, rel=0.03)
+
+
+def rotated_lattice_ball(n: int, seed: int) -> np.ndarray:
+    """About n particles of spacing 2 R_P on a randomly rotated cubic lattice, within a ball at the origin."""
+    q = np.random.default_rng(seed).normal(size=4)
+    w, a, b, c = q / np.linalg.norm(q)
+    rot = np.array([[1 - 2 * (b * b + c * c), 2 * (a * b - c * w), 2 * (a * c + b * w)],
+                    [2 * (a * b + c * w), 1 - 2 * (a * a + c * c), 2 * (b * c - a * w)],
+                    [2 * (a * c - b * w), 2 * (b * c + a * w), 1 - 2 * (a * a + b * b)]])
+    g = R_P * (2 * np.arange(-12, 12) + 1)
+    p = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) @ rot.T
+    return p[np.linalg.norm(p, axis=1) < (n * (2 * R_P) ** 3 * 3 / (4 * np.pi)) ** (1 / 3)]
+
+
+@pytest.mark.parametrize("n", [280, 500])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_packed_balls_enclose_their_particles_volume_to_one_percent(n, seed):
+    """The default kernel radius (3.5 r) makes the surface enclose N (2r)^3 (the module docstring's
+    claim): measured -0.5 to +0.9 % over these six balls; 1.5 % leaves 0.6 % for the voxel count's
+    dependence on the lattice's rotation. 3 r gains 3-4 % and 4 r loses 5-7 %."""
+    x = rotated_lattice_ball(n, seed)
+    ls = particle_level_set(x, R_P, DX)
+    assert ls.inside_volume() == pytest.approx(len(x) * (2 * R_P) ** 3, rel=0.015)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_packed_ball_is_smooth(seed):
+    """The kernel's job: a 280-particle ball's zero set is a sphere to 0.28 voxel rms, read off the
+    voxels within half a voxel of it (measured 0.250-0.252; 3 r gives 0.31, 2.5 r 0.39)."""
+    ls = particle_level_set(rotated_lattice_ball(280, seed), R_P, DX)
+    v = ls.values.reshape(-1)
+    near = np.abs(v) < 0.5 * DX
+    radius = np.linalg.norm(voxel_centres(ls)[near] * DX, axis=1) - v[near]
+    assert near.sum() > 1000
+    assert radius.std() < 0.28 * DX
 
 
 def test_signs_inside_and_outside(ball):
