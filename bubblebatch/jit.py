@@ -32,8 +32,8 @@ def source_stamp(root: Path | None = None) -> str:
     return h.hexdigest()[:16]
 
 
-# Threading layer: OpenMP first, then Numba's own workqueue. Debian's TBB (2021.8) made each parallel
-# launch slower and slower (9 us -> 510 us over 5000 calls) and leaked ~14 MB per 1000 calls here.
+# Threading layer: OpenMP first, then Numba's own workqueue: Debian's TBB (2021.8) made each parallel
+# launch slower the more launches came before it, and leaked memory.
 # Results do not depend on the layer: every kernel's output is the same whatever the thread count.
 # Both settings go through the environment, so that Numba's reloads of its configuration keep them.
 os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
@@ -72,10 +72,10 @@ def kernel(fn=None, *, parallel: bool | str = False, inline: bool = False):
     has at least PARALLEL_MIN_ITEMS items, or as its ``parallel=`` keyword says (both give the same
     bits: each output row is computed by one iteration alone). ``inline=True`` inlines a serial helper
     into its callers in Numba's IR, so that a call with a constant argument compiles to code
-    specialised for that constant (and loops over samples vectorise: the trilinear helpers cost a
-    third as much inlined). Numba's IR inliner is less tried than its compiler: inlining pls._clamp3
-    silently changed the particle seeding, and extrapolate._face_cells fails to compile inlined, so
-    only helpers whose callers are checked against a NumPy or brute-force reference are inlined.
+    specialised for that constant (and loops over samples vectorise). Numba's IR inliner is less tried
+    than its compiler: inlining pls._clamp3 silently changed the particle seeding, and
+    extrapolate._face_cells fails to compile inlined, so only helpers whose callers are checked against
+    a NumPy or brute-force reference are inlined.
     """
 
     def wrap(f):

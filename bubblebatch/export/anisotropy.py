@@ -30,17 +30,15 @@ across, 4 through when flattened to aspect 0.5), where Y&T's scenes have tens:
   neighbourhood is twice the SPH support). A neighbourhood this wide sees a thin bubble's faces from
   its middle too, so the kernels there flatten and do not spill air out through the faces.
 * A floor on each semi-axis, ``min_axis`` particle spacings V_i^(1/3) (default 1.5). Y&T's ratio k_r
-  alone lets a surface kernel get thinner than the spacing, and f then ripples between particle layers.
-  On oblate ellipsoids of 5 x 5 x 2.5 spacings packed on rotated or jittered lattices (voxel = spacing
-  / 3), without the floor: ripple 0.14 voxel, worst voxel 2.4 voxels off, volume +4 %; with it: 0.10,
-  1.8 and -1.5 %. (With neighbourhoods of 3.5 r_i the ripple opened holes inside, 4-8 voxels deep.)
+  alone lets a surface kernel get thinner than the spacing, and f then ripples between particle layers
+  (narrower neighbourhoods, 3.5 r_i, opened holes inside).
 * k_n = 0.25 (Y&T 0.5), so that a lone particle's f still reaches 1/2: with the default R_i it shows as
   a sphere of 0.905 r_i, about the most a unit-volume kernel of this shape can give. N_eps = 6 (Y&T 25
   in their wider neighbourhoods), so that only fragments of a few particles fall back to it.
 * Smoothing off by default (``smoothing`` = lambda = 0; Y&T use about 0.9). It moves each surface
-  particle towards its neighbourhood's mean, a third of R_i inwards at a flat face: on those ellipsoids
-  lambda = 0.5 took 25-31 % of the volume, lambda = 0.9 42-52 %, and opened holes inside. It does cut
-  the ripple (0.10 to 0.07 voxel at 0.9), so it is there for shots that want smoothness more than size.
+  particle towards its neighbourhood's mean, a third of R_i inwards at a flat face, so on bubbles this
+  thin it takes a quarter to a half of the volume; it is there for shots that want smoothness more
+  than size (it does cut the ripple).
 
 Kernels are deterministic: each particle's row is summed alone, in the neighbour list's fixed order.
 """

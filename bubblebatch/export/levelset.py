@@ -6,19 +6,18 @@ The surface is Zhu & Bridson's (2005, "Animating sand as a fluid", §3.3) partic
     w_i = k(|x - x_i| / R_i) / sum_j k(|x - x_j| / R_j),   k(s) = max(0, 1 - s^2)^3,
 
 negative inside the air. The kernel radius R_i defaults to 3.5 r_i, that is 1.75 particle spacings for
-r_i half the packing spacing (``bubblebatch.model.particles``), a little under Zhu & Bridson's two: on
-balls of 500 particles packed on randomly rotated cubic lattices it encloses the particles' own volume
-N (2r)^3 to 0.5 %, where 4 r_i (the bubbles' SPH support) loses 5 % and 3 r_i gains 3 % with a rougher
-surface. An isolated particle gives the exact sphere of radius r_i.
+r_i half the packing spacing (``bubblebatch.model.particles``), a little under Zhu & Bridson's two, so
+that a packed ball encloses the particles' own volume N (2r)^3 to 1 % (4 r_i, the bubbles' SPH support,
+loses 5-7 %; 3 r_i gains 3-4 % with a rougher surface). An isolated particle gives the exact sphere of
+radius r_i.
 
 phi is only a distance close to its zero set: deep inside it levels off at about -r_bar, and where no
 particle is within reach it is undefined. So the zero set is kept and the band around it is redistanced
 (the usual second step of particle surfacing): voxels next to a sign change get |phi| / |grad phi|,
 capped by the distance to the nearest linearly interpolated crossing along an axis; the others solve the
 Eikonal equation |grad phi| = 1 with Godunov's upwind scheme, in Jacobi sweeps until nothing changes.
-Values are clamped to +-half_width voxels. Signs come from the particle surface. Measured on a lone
-particle's sphere of radius 3 voxels: within 0.05 voxel next to the surface, 0.4 voxel (first-order
-Eikonal, overestimating) at the band's edge.
+Values are clamped to +-half_width voxels. Signs come from the particle surface. The Eikonal update is
+first order: close to exact next to the surface, it overestimates the distance towards the band's edge.
 
 Particles of different bubbles do not blend (``bubble_ids``): each bubble's surface comes from its own
 particles and the level set is the union (minimum) of them. Averaged together, two bubbles one or two
@@ -31,26 +30,13 @@ band from the surface, are listed apart (``interior``) without values; tiles who
 
 ``method="anisotropic"`` replaces the spheres with Yu & Turk's (2013) ellipsoidal kernels
 (``anisotropy``): phi is then (c - f^(1/3)) / |grad f^(1/3)| of their colour field f, c^3 = 1/2, a
-first-order distance near the surface (the cube root undoes the kernel's cube: 0.1 voxel off on a lone
-particle's sphere, against 0.2 for (1/2 - f) / |grad f|), and the rest (tiles, redistancing, union of
+first-order distance near the surface (the cube root undoes the kernel's cube, which halves the error
+of (1/2 - f) / |grad f| on a lone particle's sphere), and the rest (tiles, redistancing, union of
 bubbles) is the same. Each particle claims the box of its kernel's support plus the band.
 
 Zhu & Bridson stays the default: on bubbles as coarse as this simulation's (4-8 particles through) it
-is the closer and smoother surface, and it already shows a flattened bubble flattened. Measured on
-oblate ellipsoids packed on randomly rotated or jittered cubic lattices (3 + 3 seeds, voxel = spacing /
-3; semi-axes in spacings):
-
-    5 x 5 x 2.5 (8 mm, aspect 0.5)  aspect  rms error  worst      volume   ripple      on a 280-ball
-    zhu_bridson                     0.510   0.39 vox   1.5 vox    +0.8 %   0.09 vox    0.14 vox
-    anisotropic                     0.493   0.44 vox   1.8 vox    -1.5 %   0.10 vox    0.21 vox
-    8 x 8 x 3 (aspect 0.375)
-    zhu_bridson                     0.387   0.41 vox   1.5 vox    +2.1 %   0.08 vox
-    anisotropic                     0.377   0.42 vox   2.0 vox    -1.2 %   0.08 vox
-
-(aspect of the fitted quadric; error of the band voxels within a voxel of the surface against the
-exact distance; ripple: rms departure from the fitted quadric less its mean over 2.5 voxels; on a
-280-ball: rms departure from a sphere.) The anisotropic aspect is within 0.01 where Zhu & Bridson is
-0.01 rounder, which does not show; it costs 1.5-2 times the build time (``bench/bench_export.py``).
+is the closer and smoother surface, it already shows a flattened bubble flattened, and it builds in
+about half the time (``bench/bench_export.py``).
 
 Kernels are deterministic: each tile is owned by one thread, which adds its particles' contributions in
 particle order; the Eikonal sweeps read only the previous sweep's values.
@@ -143,7 +129,7 @@ def particle_level_set(x: np.ndarray, r, voxel_size: float, half_width: float = 
     ``method``: ``"zhu_bridson"`` (the default: blended spheres of radius r_i) or ``"anisotropic"``
     (Yu & Turk's ellipsoidal kernels, ``bubblebatch.export.anisotropy``; ``anisotropy`` holds their
     settings, default ``AnisotropicKernels()``). The anisotropic surface reads r_i as the radius of the
-    sphere of particle i's volume, V_i = 4/3 pi r_i^3 (what ``io.exports`` passes), and R_i as the radius
+    sphere of particle i's volume, V_i = 4/3 pi r_i^3 (what ``export.frame`` passes), and R_i as the radius
     of the neighbourhood whose covariance shapes its kernel.
     """
     voxel_size = float(voxel_size)
