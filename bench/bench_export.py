@@ -2,7 +2,7 @@
 
 Bubbles of about 1000 particles (r = 0.45 mm, spacing 0.9 mm, so radius about 5.6 mm) scattered in a
 0.5 m tank; level-set voxels r / 1.5 = 0.3 mm, the shot default. The level set is timed per surface
-method (``zhu_bridson``, ``anisotropic``), with the radius ``io.exports`` passes: that of the sphere of
+method (``zhu_bridson``, ``anisotropic``), with the radius ``export.frame`` passes: that of the sphere of
 a particle's volume (2r)^3. Prints the median of ``--repeat`` runs after one warm-up run (which also
 compiles or loads the kernels).
 """

@@ -14,7 +14,7 @@ from .options import parse_frames, threads_option
 def _export_one(args):
     cache_file, run_dir, formats, grids, voxel_size, up, method = args
     from ..io.cache import read_frame
-    from ..io.exports import export_frame
+    from ..export.frame import export_frame
 
     return [str(p) for p in export_frame(read_frame(Path(cache_file)), Path(run_dir), formats, grids=grids,
                                          voxel_size=voxel_size, out_up=up, surface_method=method)]
@@ -33,7 +33,7 @@ def command(run_dir, frames, formats, voxel_size, up, threads):
     """Write exports for RUN_DIR's cached frames, frames in parallel."""
     from ..errors import UserError
     from ..io.cache import cache_path, cached_frames
-    from ..io.exports import FORMATS, formats_for
+    from ..export.frame import FORMATS, formats_for
     from ..sim.session import load_run_shot
 
     run = Path(run_dir)

@@ -15,6 +15,8 @@ Public API (imported lazily, so ``import bubblebatch.export`` does not load Open
   shot_name, src_up, dst_up)``: a ``UsdGeom.Points`` cache, one ``.usdc`` per frame (``usd``).
 * ``write_points_ply(path, ...)`` with the same arguments: binary PLY point cache (``ply``).
 * ``convert_points``, ``convert_vectors``, ``convert_grid``: up-axis conversion (``axes``).
+* ``export_frame(data, run_dir, formats, *, grids, voxel_size, out_up, surface_method)``: one frame's
+  cache into the shot's formats, for `simulate` as each frame finishes and for `export` (``frame``).
 
 ``point_attributes`` below is the writers' shared helper; files are replaced atomically with
 ``bubblebatch.io.atomic.atomic_path``.

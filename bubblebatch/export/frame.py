@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from .cache import FrameData
+from ..io.cache import FrameData
 
 FORMATS = ("vdb", "usd", "ply")
 

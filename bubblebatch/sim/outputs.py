@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..io.cache import FrameData, cache_path, write_frame
-from ..io.exports import export_frame, formats_for
+from ..export.frame import export_frame, formats_for
 from ..model.stage import GridSource
 from ..model.state import SimState
 
