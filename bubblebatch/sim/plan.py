@@ -61,17 +61,16 @@ def plan_warnings(plan: list[PlanEntry]) -> list[str]:
     return [f"{e.stage}: {e.why}" for e in plan if "not in this version" in e.why]
 
 
-def water_field(cfg: dict) -> WaterField:
-    w = cfg["water"]
-    return StillWater("xyz".index(cfg["domain"]["up_axis"]), w["fill_level"], w["boxes"])
+def water_field(cfg: dict, colliders: Colliders | None = None) -> WaterField:
+    return StillWater.from_shot(cfg, colliders)
 
 
 def build_stages(cfg: dict, plan: list[PlanEntry], state) -> list:
     """The planned stages, water first (the bubbles read its velocity and surface)."""
     stages = []
     runs = {e.stage for e in plan if e.runs}
-    water: WaterField = water_field(cfg)
-    colliders = Colliders.from_shot(cfg)  # once, for both stages
+    colliders = Colliders.from_shot(cfg)  # once, for all stages
+    water: WaterField = water_field(cfg, colliders)
     if "water" in runs:
         from ..water.stage import WaterStage  # imported only when planned: no compile otherwise
 
