@@ -1,7 +1,7 @@
 """Water volume conservation: the measure on exact shapes, the open top as an outflow (not a source),
 the divergence-free air band of the velocity extension, and a coarse dam break.
 
-Measured on shots/dam_break.toml (dx 0.01, PLS + BFECC, 1 s): the water grew 15 %
+Measured on shots/dam_break.toml (dx 0.01, PLS + BFECC, 1 s; /work/notes/volume): the water grew 15 %
 because the clamped sampling of φ made the open top a source (41 % of the water came in through it);
 with air above the top, 0.89 V0 with 9 % gone out through the top as the run-up leaves the box.
 """
