@@ -250,15 +250,14 @@ def _keep_crossings_active(phi: np.ndarray, bg) -> None:
 
 def _box_distance(shape, dx: float) -> np.ndarray:
     """Signed distance (float32, negative inside) to the box of ``shape`` cells, on the 1-padded grid."""
-    q = []
+    from ..geometry.shapes import box_distance_xyz
+
+    x = []
     for axis, n in enumerate(shape[:3]):
-        c = (np.arange(n + 2) - 0.5) * dx          # padded cell centres, box is [0, n dx]
         s = [1, 1, 1]
         s[axis] = n + 2
-        q.append(np.maximum(-c, c - n * dx).reshape(s))
-    outside = np.sqrt(sum(np.maximum(a, 0.0) ** 2 for a in q))
-    inside = np.minimum(np.maximum(np.maximum(q[0], q[1]), q[2]), 0.0)
-    return (outside + inside).astype(np.float32)
+        x.append(((np.arange(n + 2) - 0.5) * dx).reshape(s))   # padded cell centres, box is [0, n dx]
+    return box_distance_xyz(x, np.zeros(3), [n * dx for n in shape[:3]]).astype(np.float32)
 
 
 def _cell_transform(origin: np.ndarray, dx: float):

@@ -36,12 +36,21 @@ def grid_shape(domain_min, domain_max, dx: float) -> tuple[int, int, int]:
     return tuple(max(1, int(round(e / dx))) for e in ext)
 
 
+def box_distance_xyz(x, lo, hi) -> np.ndarray:
+    """Exact signed distance (m) to the axis-aligned box [lo, hi] at the points whose coordinates are
+    the three arrays ``x`` (broadcast against each other: a grid's axes need not be expanded)."""
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    q = [np.maximum(lo[a] - x[a], x[a] - hi[a]) for a in range(3)]
+    outside = np.sqrt(sum(np.maximum(qa, 0.0) ** 2 for qa in q))
+    inside = np.minimum(np.maximum(np.maximum(q[0], q[1]), q[2]), 0.0)
+    return outside + inside
+
+
 def box_distance(points: np.ndarray, lo, hi) -> np.ndarray:
     """Exact signed distance (m) from (n, 3) points to the axis-aligned box [lo, hi]."""
-    q = np.maximum(np.asarray(lo, float) - points, points - np.asarray(hi, float))
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    inside = np.minimum(q.max(axis=-1), 0.0)
-    return outside + inside
+    points = np.asarray(points, dtype=np.float64)
+    return box_distance_xyz([points[..., a] for a in range(3)], lo, hi)
 
 
 def cell_centres(shape, origin, dx):
@@ -59,13 +68,7 @@ def sphere_sdf(shape, origin, dx, centre, radius) -> np.ndarray:
 
 def box_sdf(shape, origin, dx, lo, hi) -> np.ndarray:
     """Exact signed distance to the axis-aligned box [lo, hi]."""
-    x = cell_centres(shape, origin, dx)
-    lo = np.asarray(lo, dtype=np.float64)
-    hi = np.asarray(hi, dtype=np.float64)
-    q = [np.maximum(lo[a] - x[a], x[a] - hi[a]) for a in range(3)]
-    outside = np.sqrt(sum(np.maximum(qa, 0.0) ** 2 for qa in q))
-    inside = np.minimum(np.maximum(np.maximum(q[0], q[1]), q[2]), 0.0)
-    return outside + inside
+    return box_distance_xyz(cell_centres(shape, origin, dx), lo, hi)
 
 
 @kernel(inline=True)
