@@ -35,6 +35,12 @@ LAYERS: list[tuple[str, set[str]]] = [
 ]
 LAYER_OF = {part: i for i, (_, parts) in enumerate(LAYERS) for part in parts}
 
+# Imports that close a loop inside one layer, each with what would open it; none may be added lightly.
+KNOWN_LOOPS = {
+    ("bubbles/terms.py", "control"): "the force-term registry builds control's terms, which are built on "
+                                     "bubbles.forces; it opens when the registry moves above both",
+}
+
 
 def parts_of_package() -> dict[str, list[Path]]:
     """Each part (top-level module or subpackage, by name) and its Python files."""
@@ -101,7 +107,9 @@ def test_no_part_imports_from_a_layer_above_its_own():
 def test_no_two_parts_import_each_other_round_a_loop():
     parts = parts_of_package()
     known = set(parts)
-    graph = {p: {t for f in files for _, t in imports_of(f, known) if t != p} for p, files in parts.items()}
+    graph = {p: {t for f in files for _, t in imports_of(f, known)
+                 if t != p and (f.relative_to(PACKAGE).as_posix(), t) not in KNOWN_LOOPS}
+             for p, files in parts.items()}
     try:
         graphlib.TopologicalSorter(graph).prepare()
     except graphlib.CycleError as err:
@@ -116,3 +124,12 @@ def test_the_walk_sees_relative_absolute_and_lazy_imports():
     lazy = {t for _, t in imports_of(PACKAGE / "sim" / "plan.py", known)}
     assert {"water", "bubbles", "model"} <= lazy                             # imports inside functions
     assert "jit" in {t for _, t in imports_of(PACKAGE / "bubbles" / "collide.py", known)}  # from bubblebatch.jit
+
+
+def test_every_known_loop_is_still_there():
+    """An exception in KNOWN_LOOPS goes as soon as its import does."""
+    known = set(parts_of_package())
+    for (rel, target), why in KNOWN_LOOPS.items():
+        path = PACKAGE / rel
+        assert path.exists() and target in {t for _, t in imports_of(path, known)}, \
+            f"{rel} no longer imports {target}: remove the entry from KNOWN_LOOPS"
