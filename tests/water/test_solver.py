@@ -119,7 +119,9 @@ def slosh(steps, volume_tolerance=0.06, **kw):
         ke, pe, vol = energies(ws)
         kes.append(ke)
         assert math.isfinite(ke) and all(np.isfinite(q).all() for q in (ws.u, ws.v, ws.w, ws.phi))
-        assert ke <= 1.05 * available
+        # the claim itself, no gain allowed: measured at most 0.86 available (plain level set and SL, 80
+        # and 1000 substeps) and 0.87 (PLS and BFECC, 1000 substeps)
+        assert ke <= available
     assert max(kes) > 0.2 * available  # it did slosh
     # at 16³ (a wave of 2.5 cells) over 1000 substeps, measured: +4.3 % with a plain level set and SL,
     # +0.4 % with PLS and BFECC (-6 % and -17 % before the air next to the water was made
