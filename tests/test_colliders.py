@@ -128,6 +128,6 @@ colliders = ["{tmp_path / 'block.stl'}"]
     div = divergence(s.u, s.v, s.w, s.settings.dx)[water]
     assert np.abs(div).max() < 1e-3 * np.abs(s.u).max() / s.settings.dx
     assert np.abs(s.u).max() > 0.1  # it did move, and reached the block
-    # 8 cells across: a grid this coarse drifts by a few per cent with or without the block (measured
-    # 0.92-1.02 either way over 120 substeps); the block must not make it worse than that
-    assert abs(s.water_volume() / v0 - 1) < 0.1
+    # 8 cells across, a grid this coarse drifts by a few per cent: after these 60 substeps, measured
+    # 0.957 V0 with the block and 1.016 V0 without it (the cut cells at its faces lose water); held to 6 %
+    assert abs(s.water_volume() / v0 - 1) < 0.06
