@@ -328,7 +328,8 @@ def test_smoothing_shrinks_a_coarse_bubble():
 
 def test_lone_particle_is_a_sphere_of_nine_tenths_its_radius():
     """The module docstring's claim, read off the output: the voxels within half a voxel of the zero set
-    put it at 0.905 r from the particle (measured mean 0.901 r), each within 0.12 voxel (measured 0.1)."""
+    put it at 0.905 r from the particle, on average to 0.005 r (measured 0.901 r: read off the voxels it
+    comes out 0.004 r low), each within 0.12 voxel (measured 0.1)."""
     c = np.array([[0.3e-3, -0.2e-3, 0.1e-3]])
     r = 2 * R_P
     ls = particle_level_set(c, r, DX, **ANISO)
@@ -338,7 +339,7 @@ def test_lone_particle_is_a_sphere_of_nine_tenths_its_radius():
     near = np.abs(v) < 0.5 * DX
     radius = np.linalg.norm(ijk[near] * DX - c, axis=1) - v[near]
     assert near.sum() > 50
-    assert radius.mean() == pytest.approx(0.905 * r, abs=0.01 * r)
+    assert radius.mean() == pytest.approx(0.905 * r, abs=0.005 * r)
     assert np.abs(radius - 0.905 * r).max() < 0.12 * DX
 
 
