@@ -27,8 +27,8 @@ def command(run_dir, frames, formats, voxel_size, up, workers, scheduler, thread
     """
     from ..fanout import map_tasks
     from ..io.cache import cache_path, cached_frames
-    from ..io.exports import FORMATS, ExportJob, export_cached_frame, formats_for
-    from ..shot.errors import UserError
+    from ..errors import UserError
+    from ..export.frame import FORMATS, ExportJob, export_cached_frame, formats_for
     from ..sim.session import load_run_shot
 
     n_workers = fanout_workers(workers, scheduler)

@@ -10,15 +10,11 @@ import shutil
 import time
 from pathlib import Path
 
-from ..shot.errors import UserError
+from ..errors import UserError
 from .atomic import write_text_atomic
 
 OWN_FILES = ("run.json", "shot.toml", "status.json", "stats.jsonl", "preview.png")
 OWN_DIRS = ("checkpoints", "cache", "vdb", "particles")
-
-
-def holds_run(run_dir: Path) -> bool:
-    return (run_dir / "run.json").exists()
 
 
 def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:

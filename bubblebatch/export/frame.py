@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from .cache import FrameData, read_frame
+from ..io.cache import FrameData, read_frame
 
 FORMATS = ("vdb", "usd", "ply")
 
