@@ -12,7 +12,7 @@ import contextlib
 import logging
 from collections.abc import Callable, Iterable, Iterator
 
-from .shot.errors import UserError
+from .errors import UserError
 
 log = logging.getLogger("bubblebatch")
 

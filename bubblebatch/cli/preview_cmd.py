@@ -37,7 +37,7 @@ def command(run_dir, frames, out_file, views, colour_by, size, overwrite):
     from ..preview.scene import choose_frames, parse_views
     from ..preview.sheet import render_sheet, save_png
     from ..preview.source import all_frames, rows_of
-    from ..shot.errors import UserError
+    from ..errors import UserError
 
     t0 = time.perf_counter()
     wh = _size(size)

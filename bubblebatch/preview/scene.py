@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..shot.errors import UserError
+from ..errors import UserError
 
 VIEWS = ("front", "side", "top")
 # view -> (horizontal axis, vertical axis, flip horizontal, flip vertical), per up axis; depth is the third

@@ -73,7 +73,7 @@ def _layout(n_rows: int, per_row: int, aspect: float, title_lines: int, size):
     cell_h = (height - FOOTER_PX) / n_rows
     pw, ph = cell_w - 2 * MARGIN_PX, cell_h - title - 2 * MARGIN_PX
     if pw <= 4 or ph <= 4:
-        from ..shot.errors import UserError
+        from ..errors import UserError
 
         raise UserError(f"--size: {width}x{height} is too small for {n_rows} x {per_row} panels")
     boxes = {}

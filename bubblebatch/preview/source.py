@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ..io import rundir
 from ..io.cache import cache_path, cached_frames
-from ..shot.errors import UserError
+from ..errors import UserError
 from .scene import scene_of
 from .sheet import Row
 

@@ -32,7 +32,7 @@ def run_variant(job: VariantJob) -> dict:
 
     from ..io import checkpoint
     from ..jit import set_threads
-    from ..shot.errors import UserError
+    from ..errors import UserError
     from ..sim.run import SimulationDiverged
     from ..sim.session import resume_run, start_run
 
