@@ -17,6 +17,11 @@ OWN_FILES = ("run.json", "shot.toml", "status.json", "stats.jsonl", "preview.png
 OWN_DIRS = ("checkpoints", "cache", "vdb", "particles")
 
 
+def holds_run(run_dir: Path) -> bool:
+    """Whether ``run_dir`` is a run folder (it has the run.json a run writes first)."""
+    return (Path(run_dir) / "run.json").exists()
+
+
 def prepare_run_dir(run_dir: Path, overwrite: bool) -> None:
     """Create the run folder, refusing (exit 2, nothing touched) to replace a run without --overwrite."""
     if run_dir.exists() and not run_dir.is_dir():

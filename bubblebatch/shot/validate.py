@@ -277,7 +277,7 @@ def _check_curve(where: str, c: dict, lo, hi, problems: list[str]) -> None:
         problems.append(f"{where}.points: points {k} and {(k + 1) % len(p)} coincide (got {_show(pts[k])})")
     elif c["closed"] and len(p) < 3:
         problems.append(f"{where}.closed: a closed curve needs at least three points (got {len(p)})")
-    out = [k for k, q in enumerate(pts) if not _inside(q, lo, hi)]
+    out = [] if lo is None else [k for k, q in enumerate(pts) if not _inside(q, lo, hi)]
     if out:
         problems.append(f"{where}.points: point {out[0]} lies outside the domain {lo}..{hi} (got {_show(pts[out[0]])})")
 
@@ -396,7 +396,7 @@ def _check_relations(cfg: dict, shot_dir: Path, problems: list[str], bad: set[st
             c["name"] = f"curve{i}"
         frame_window(where, c)
         if table_ok(where):
-            _check_curve(where, c, lo, hi, problems)
+            _check_curve(where, c, lo if box_ok else None, hi, problems)
     out = cfg["output"]
     if ok("output.dir", "shot.name"):
         out["dir"] = _resolve(shot_dir, out["dir"] if out["dir"] is not None else f"runs/{shot['name']}")
