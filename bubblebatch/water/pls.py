@@ -44,12 +44,18 @@ class PLSParams:
     reseed_every: int = 20       # substeps between reseedings (0: never)
     attract_iterations: int = 15 # attraction to φ_goal at seeding (Enright 2002: up to 15)
     redistance_width: float = 0.0  # narrow band (cells) for the redistance inside correct(); 0: whole grid
+    # an escaped particle still on the wrong side by more than this many radii after the correction is
+    # deleted (0: kept), air particles (s_p = +1) and water particles (s_p = -1): see ParticleLevelSet.correct
+    drop_air: float = 1.5
+    drop_water: float = 2.5
 
     def __post_init__(self):
         if not (0.0 < self.r_min <= self.r_max < self.band):
             raise ValueError("PLS radii need 0 < r_min <= r_max < band")
         if self.per_cell < 1 or self.reseed_every < 0 or self.attract_iterations < 0:
             raise ValueError("PLS per_cell must be >= 1, reseed_every and attract_iterations >= 0")
+        if self.drop_air < 0 or self.drop_water < 0:
+            raise ValueError("PLS drop_air and drop_water must be >= 0")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -113,6 +119,19 @@ def _phi_and_escaped(phi, cx, cy, cz, inv_dx, x, sign, radius, phi_p, escaped):
         phi_p[p] = f
         # & rather than a short-circuit `and`, whose branch stops the loop vectorising (1.6 against 3.3 ms)
         escaped[p] = (sign[p] * f < 0.0) & (abs(f) > radius[p])
+
+
+@kernel(parallel="auto")
+def _deep_escaped(sign, phi_p, radius, drop_air, drop_water, flags):
+    """flags[p]: particle p is on the wrong side of φ by more than drop_air (air, s_p = +1) or drop_water
+    (water) times its radius; a factor 0 flags none of its sign. Returns how many are flagged."""
+    n = 0
+    for p in prange(sign.shape[0]):
+        f = drop_air if sign[p] > 0 else drop_water
+        deep = (f > 0.0) & (-sign[p] * phi_p[p] > f * radius[p])
+        flags[p] = deep
+        n += 1 if deep else 0
+    return n
 
 
 @kernel(parallel="auto")
@@ -467,26 +486,60 @@ class ParticleLevelSet:
                    self.params.r_max * h, radii)
         self.radii = radii
 
-    def correct(self, phi: np.ndarray, reinitialize: bool = True, overwrite: bool = False) -> np.ndarray:
+    def correct(self, phi: np.ndarray, reinitialize: bool = True, overwrite: bool = False, probe=None) -> np.ndarray:
         """Correct φ after its advection: correct, redistance, correct again, adjust the radii.
 
         With ``reinitialize=False`` only the first correction is done (the caller redistances).
         Returns the new φ; the solver should not redistance it again. ``overwrite=True`` lets the
         corrections and the redistance write into ``phi`` (a float64 C-contiguous φ that the caller no
         longer needs, such as the one advection just returned), which saves copying the grid; the bits
-        are the same.
+        are the same. ``probe(stage, phi)``, if given, is called after each of the three steps
+        ("correct", "redistance", "correct_again") with the φ it left (bench_volume reads it).
         """
         phi = self._check_phi(phi)
         idx = self.escaped(phi)
         phi = self._fold_in(phi if overwrite else phi.copy(), idx)
+        if probe is not None:
+            probe("correct", phi)
         if not reinitialize:
+            if len(idx):
+                self._drop_deep(self.phi_at(phi, self.positions))
             return phi
         width = self.params.redistance_width * self.dx or None
         phi = redistance(phi, self.dx, width=width, out=phi)  # in place: phi is ours or the caller's to overwrite
+        if probe is not None:
+            probe("redistance", phi)
         phi = self._fold_in(phi, self.escaped(phi))
+        if probe is not None:
+            probe("correct_again", phi)
         # no particle escaped the second time: φ is unchanged, and so is φ at the particles
-        self.adjust_radii(phi, self._phi_p if self.last_escaped == 0 else None)
+        phi_p = self._phi_p if self.last_escaped == 0 else self.phi_at(phi, self.positions)
+        self.adjust_radii(phi, phi_p)
+        self._drop_deep(phi_p)
         return phi
+
+    def _drop_deep(self, phi_p: np.ndarray) -> None:
+        """Delete the particles that the correction left escaped by more than ``drop_air`` (air) or
+        ``drop_water`` (water) radii (``phi_p``: φ at the particles after it).
+
+        They have put into φ what the grid can hold, and their spheres, too small to move φ at their own
+        centre, would be folded in again every substep while redistancing takes some of it back: a
+        ratchet. Air particles trapped in water where two surfaces merge carve it away; measured on the
+        dam break (tests/water/test_volume.py, bench/bench_volume.py), it lost 23 % of the water in 3 s
+        at 2 cm and 39 % at 1 cm, most of it in the corrections after redistancing. The deletion of
+        deep-escaped particles is PhysBAM's (radius fraction 1.5); water particles in the air stand for
+        spray the grid cannot hold, so they go only deeper (2.5 radii: on the dam break 1.5 lost 13 %,
+        2 lost 7 %, 3 gained 5 %, never deleting them gained 26 %)."""
+        p = self.params
+        if not (p.drop_air or p.drop_water) or len(self) == 0:
+            return
+        flags = np.empty(len(self), np.bool_)
+        if _deep_escaped(self.signs, np.ascontiguousarray(phi_p, np.float64), self.radii, float(p.drop_air),
+                         float(p.drop_water), flags):
+            keep = ~flags
+            self.positions = _kept_then(self.positions, keep)
+            self.radii = self.radii[keep]
+            self.signs = self.signs[keep]
 
     def reseed(self, phi: np.ndarray, force: bool = False) -> bool:
         """Every ``reseed_every`` substeps (or when forced): drop particles that have left the band,

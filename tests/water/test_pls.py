@@ -88,6 +88,28 @@ def test_an_escaped_particle_rebuilds_phi_with_its_sphere():
     assert (np.abs(got - phi) > 1e-3).sum() >= 1
 
 
+@pytest.mark.parametrize("drop", [True, False])
+def test_particles_the_correction_leaves_deep_on_the_wrong_side_are_deleted(drop):
+    """An air particle 0.11 m (11 radii) inside the water goes; a water particle 0.02 m (2 radii, under
+    drop_water = 2.5) up in the air and an air particle on its own side stay; with drop_air = drop_water
+    = 0 all three stay. Their spheres miss every cell centre, so the correction does not move them
+    back to their own side."""
+    n, dx = 10, 0.1
+    x = (np.arange(n) + 0.5) * dx
+    phi = np.broadcast_to(x[None, None, :] - 0.52, (n, n, n)).copy()  # water below z = 0.52
+    params = PLSParams() if drop else PLSParams(drop_air=0.0, drop_water=0.0)
+    pls = ParticleLevelSet((n, n, n), np.zeros(3), dx, 0, params)
+    start = [[0.41, 0.47, 0.41], [0.41, 0.47, 0.54], [0.3, 0.3, 0.7]]
+    pls.positions = np.array(start)
+    pls.radii = np.array([0.01, 0.01, 0.05])
+    pls.signs = np.array([1, -1, 1], dtype=np.int8)
+    assert list(pls.escaped(phi)) == [0, 1]
+    pls.correct(phi.copy())
+    want = start[1:] if drop else start
+    np.testing.assert_array_equal(pls.positions, np.array(want))
+    assert list(pls.signs) == ([-1, 1] if drop else [1, -1, 1])
+
+
 def run_pls(pls, phi, u, v, w, dx, dt, steps):
     for _ in range(steps):
         phi = advect_scalar(phi, u, v, w, pls.origin, dx, dt, "bfecc")
