@@ -605,6 +605,16 @@ def _rhs(rows, label, u, v, w, dx, b):
             b[ip, jp, kp] = -dx * f
 
 
+@kernel(parallel="auto")
+def _add_to_water_cells(rows, label, b, value):
+    # b_c += value in every water cell (the source term of a divergence target, ``project``)
+    for t in prange(rows.shape[0]):
+        ip, jp, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        for kp in range(k0, k1):
+            if label[ip, jp, kp] == WATER:
+                b[ip, jp, kp] += value
+
+
 @kernel
 def _nb_x(x, phi, label, lab, ip, jp, kp, di, dj, dk, dx, theta_min):
     """x of the neighbour (ip+di, ...) of water cell (ip, jp, kp) with label ``lab``: the ghost value
@@ -1048,7 +1058,7 @@ def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: boo
             solid=None, theta_min: float = 0.01, tolerance: float = 1e-6, max_iterations: int = 200,
             method: str = "mgpcg", gravity: float = 0.0, guess: np.ndarray | None = None,
             guess_prev: np.ndarray | None = None, guess_ratio: float = 0.0,
-            scratch: work.Scratch | None = None) -> ProjectResult:
+            scratch: work.Scratch | None = None, divergence: float = 0.0) -> ProjectResult:
     """Make the MAC velocity (u, v, w) (m/s, modified in place) divergence-free in the water φ < 0.
 
     p = 0 on the free surface (ghost fluid, eq. 3), zero normal velocity on the box walls (the top too
@@ -1058,12 +1068,17 @@ def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: boo
     from, such as the last substep's (read on today's water cells only); with ``guess_prev``, the
     one before it, the guess is extrapolated linearly in time: guess + guess_ratio·(guess - guess_prev),
     guess_ratio = dt / the last substep's dt. ``scratch``: where the right-hand side, the first guess and
-    the solve's work vectors live (see ``solve``); the result's x is new.
+    the solve's work vectors live (see ``solve``); the result's x is new. ``divergence`` (1/s): ask
+    ∇·u = divergence in every water cell instead of 0, b_c += divergence dx² in eq. (2) (the volume
+    control's source, volume.py); 0 leaves b as it is.
     """
     system = assemble(phi, dx, open_top=open_top, up_axis=up_axis, solid=solid, theta_min=theta_min)
     if gravity:
         add_body_force(system, (u, v, w)[up_axis], up_axis, -gravity * dt)
     b = rhs(system, u, v, w, system.zeros(scratch, "pressure_b"))
+    if divergence:
+        f = system.fine
+        _add_to_water_cells(f.rows, f.label, b, float(divergence) * dx * dx, parallel=f.par)
     x0 = None
     try:
         if guess is not None:

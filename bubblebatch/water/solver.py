@@ -11,9 +11,11 @@ One substep of ``WaterSolver.step(dt)`` reads like the method (Enright, Marschne
                        are dropped), correct φ, reseed (pls.py); or
                        plain level set; φ is redistanced every ``redistance_interval`` substeps
     4. body force      u ← u - g dt ê_up on the faces of the new water cells
-    5. project         ∇·u = 0 in the water, p = 0 on the surface (ghost fluid), u·n = 0 on the walls
-                       (pressure.py); the solve starts from the last substep's pressure, which is
-                       mostly hydrostatic and changes little, so it needs fewer iterations for
+    5. project         ∇·u = c in the water, p = 0 on the surface (ghost fluid), u·n = 0 on the walls
+                       (pressure.py); c is the volume control's source (volume.py: a PI controller
+                       on the water volume against V0 less what left through an open top; 0 with
+                       ``volume_gain = 0``); the solve starts from the last substep's pressure, which
+                       is mostly hydrostatic and changes little, so it needs fewer iterations for
                        the same stopping test
 
 Gravity comes after advection, beside the projection (the operator splitting of Stam 1999 and Bridson 2015):
@@ -25,7 +27,8 @@ Faces of tiles that leave the active set are reset to zero, so the air velocity 
 
 The run loop owns substepping: ``max_dt()`` is the CFL limit cfl·dx / (max|u| + sqrt(5 g dx)).
 ``to_arrays()`` holds every piece of state (velocity, φ, the particles with their random-stream
-counters, the step counter and the active set), so ``from_arrays`` continues bit for bit.
+counters, the step counter, the active set and the volume control's account), so ``from_arrays``
+continues bit for bit.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from numba import prange
 from bubblebatch.jit import kernel
 
 from . import advect, levelset, pls, pressure, sampling
+from .volume import VolumeControl, top_outflow
 from .scratch import Recycled, Scratch
 from .extrapolate import DIV_FREE_BAND, extrapolate_velocity, layers_for
 from .grid import (
@@ -48,6 +52,7 @@ from .grid import (
 )  # fmt: skip
 
 SURFACES = ("pls", "levelset")
+VOLUME_GAIN = 20.0  # 1/s: the volume control's default gain k (volume.VolumeControl)
 MAX_GUESS_RATIO = 2.0  # the pressure guess looks at most two of the last substep's lengths ahead
 
 
@@ -75,6 +80,7 @@ class WaterSettings:
     redistance_interval: int = 1         # redistance φ every this many substeps (0: never)
     redistance_band: float = 6.0         # cells of |φ| kept exact by redistancing (0: the whole grid)
     seed: int = 0                        # PLS random stream
+    volume_gain: float = VOLUME_GAIN     # volume control's gain (1/s; 0: off), see VolumeControl
 
     def __post_init__(self):
         for name in ("domain_min", "domain_max"):
@@ -95,6 +101,8 @@ class WaterSettings:
             raise ValueError("need 0 < theta_min <= 1, dx > 0, density > 0, gravity >= 0")
         if self.pressure_max_iterations < 1 or not self.pressure_tolerance > 0:
             raise ValueError("need pressure_max_iterations >= 1 and pressure_tolerance > 0")
+        if not (self.volume_gain >= 0.0 and math.isfinite(self.volume_gain)):
+            raise ValueError(f"volume_gain must be finite and >= 0, got {self.volume_gain}")
         if min(self.reseed_interval, self.redistance_interval, self.pls_per_cell - 1, self.redistance_band) < 0:
             raise ValueError("intervals and the band must be >= 0, pls_per_cell >= 1")
         grid_shape(self.domain_min, self.domain_max, self.dx)  # raises on an empty box
@@ -144,6 +152,10 @@ class _Stats:
     max_speed: float = 0.0
     pls_particles: int = 0
     pls_escaped: int = 0
+    volume_target: float = 0.0
+    volume_outflow: float = 0.0
+    volume_correction: float = 0.0
+    volume_divergence: float = 0.0
     seconds: dict = field(default_factory=dict)
 
 
@@ -156,7 +168,7 @@ class WaterSolver:
 
     def __init__(self, settings: WaterSettings, phi: np.ndarray, *, velocity=None, solid=None,
                  _pls: pls.ParticleLevelSet | None = None, _steps: int = 0, _active=None, _pressure=None,
-                 _pressure_prev=None, _pressure_dt: float = 0.0):
+                 _pressure_prev=None, _pressure_dt: float = 0.0, _control: dict | None = None):
         self.settings = s = settings
         shape = s.shape
         phi = np.ascontiguousarray(phi, np.float64)
@@ -183,6 +195,8 @@ class WaterSolver:
         self._max_speed = max_water_speed(*self.grid.faces(), self._phi)
         self._layers = layers_for(s.cfl, s.advection)
         self._water_volume = None
+        # probe(stage, phi): called with φ after each stage of the surface's substep (bench_volume)
+        self.probe = None
         # BFECC's five temporaries, shared by the four fields and kept from substep to substep: 41 B/cell
         # more at the substep's peak (the projection), for no OS page faults in them (measured on a
         # 25 %-full 128³ tank: advection 0.12 s a substep kept, 0.18 s released after each substep);
@@ -202,6 +216,10 @@ class WaterSolver:
             if a is not None and a.shape != shape:
                 raise ValueError(f"pressure has shape {a.shape}, expected {shape}")
         self._pressure_dt = float(_pressure_dt)
+        # the volume control (volume.py): its target is the volume of the initial φ
+        self._control = (VolumeControl(float(s.volume_gain), levelset.water_volume(self._phi, s.dx)) if _control is None
+                         else VolumeControl.from_arrays(float(s.volume_gain), _control))
+        self._stats.volume_target = self._control.target
 
     @classmethod
     def from_shapes(cls, settings: WaterSettings, fill_level=None, boxes=(), spheres=(), meshes=(), **kw) -> WaterSolver:
@@ -329,6 +347,9 @@ class WaterSolver:
         # 1. velocity into the air, so the traces of step 2 that start near the surface read water
         extrapolate_velocity(u, v, w, self._phi, self._layers, tiles, solid=self.solid, open_top=s.open_top,
                              up_axis=s.up_axis, band=DIV_FREE_BAND)
+        control = self._control
+        if s.open_top:  # the water that leaves through the top in this substep's advection
+            control.outflow += top_outflow((u, v, w)[s.up_axis], self._phi, s.up_axis, h, dt)
         t1 = time.perf_counter()
         clock["extrapolate"] = t1 - t0
         # 2. advection of the velocity and φ through the extrapolated velocity
@@ -340,6 +361,9 @@ class WaterSolver:
         phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi,
                                    air_above=s.up_axis if s.open_top else None, scratch=self._scratch,
                                    out=spare.take("phi", shape))
+        probe = self.probe
+        if probe is not None:
+            probe("advect", phi)
         t2 = time.perf_counter()
         clock["advect"] = t2 - t1
         # 3. the surface: particle correction and periodic redistancing
@@ -347,21 +371,26 @@ class WaterSolver:
         escaped = 0
         if self.pls is not None:
             self.pls.advect(u, v, w, dt, outflow_axis=s.up_axis if s.open_top else None)
-            phi = self.pls.correct(phi, reinitialize=redist, overwrite=True)  # φ: advection's new array
+            phi = self.pls.correct(phi, reinitialize=redist, overwrite=True, probe=probe)  # φ: advection's new array
             escaped = self.pls.last_escaped
             self.pls.reseed(phi)
         elif redist:
             phi = levelset.redistance(phi, h, width=s.redistance_band * h or None, out=phi)  # advection's new array
+            if probe is not None:
+                probe("redistance", phi)
         t3 = time.perf_counter()
         clock["surface"] = t3 - t2
-        # 4.-5. gravity on the new water's faces, and the projection
+        # 4.-5. gravity on the new water's faces, and the projection, with the volume control's source
+        volume = levelset.water_volume(phi, h) if control.gain > 0.0 else None
+        source = control.divergence(volume, dt) if volume is not None else 0.0
         guess, prev, ratio = self._pressure_guess(dt)
         result = pressure.project(
             un, vn, wn, phi, h, dt, s.density, open_top=s.open_top, up_axis=s.up_axis, solid=self.solid,
             theta_min=s.theta_min, tolerance=s.pressure_tolerance, max_iterations=s.pressure_max_iterations,
             method=s.pressure_method, gravity=s.gravity, guess=guess, guess_prev=prev, guess_ratio=ratio,
-            scratch=self._scratch,
+            scratch=self._scratch, divergence=source,
         )  # fmt: skip
+        control.applied(source, result.info.unknowns * h**3, dt)
         for name, old in zip(("u", "v", "w", "phi"), (u, v, w, self._phi)):
             spare.keep(name, old)
         self.grid.u, self.grid.v, self.grid.w = un, vn, wn
@@ -369,7 +398,7 @@ class WaterSolver:
             self._pressure_prev, self._pressure, self._pressure_dt = self._pressure, result.pressure, dt
         self._phi = np.ascontiguousarray(phi)
         self.steps += 1
-        self._water_volume = None
+        self._water_volume = volume  # φ is the surface stage's: the volume measured for the control
         fine = result.system.fine
         part = np.zeros(max(len(fine.rows), 1))
         if len(fine.rows):
@@ -383,17 +412,23 @@ class WaterSolver:
             step=self.steps, pressure_iterations=info.iterations, pressure_residual=info.residual,
             pressure_converged=info.converged, pressure_unknowns=info.unknowns,
             active_tiles=int(active.sum()), active_fraction=float(active.mean()), max_speed=self._max_speed,
-            pls_particles=len(self.pls) if self.pls is not None else 0, pls_escaped=int(escaped), seconds=clock,
+            pls_particles=len(self.pls) if self.pls is not None else 0, pls_escaped=int(escaped),
+            volume_target=control.target, volume_outflow=control.outflow, volume_correction=control.correction,
+            volume_divergence=source, seconds=clock,
         )  # fmt: skip
 
     def last_stats(self, volume: bool = True) -> dict:
         """Numbers of the last substep: pressure iterations and residual, active tiles, water volume (m³),
-        max speed (m/s), PLS particles, and seconds per stage. ``volume=False`` leaves the volume out:
+        max speed (m/s), PLS particles, the volume control's account (m³: its target, the outflow through
+        the open top, the correction its sources have put in, and ``surface_volume``, the water volume less
+        that correction: what the surface method alone would have; its source, 1/s), and seconds per
+        stage. ``volume=False`` leaves the volumes out:
         it costs a pass over φ (a tenth of a 64³ substep), which a caller reading the solve's numbers
         every substep need not pay."""
         d = asdict(self._stats)
         if volume:
             d["water_volume"] = self.water_volume()
+            d["surface_volume"] = d["water_volume"] - self._control.correction
         return d
 
     # -- checkpoints ---------------------------------------------------------------------------------
@@ -415,6 +450,7 @@ class WaterSolver:
             d["pressure_dt"] = np.array(self._pressure_dt)
         if self.pls is not None:
             d.update({"pls_" + k: a for k, a in self.pls.to_arrays().items()})
+        d.update({"volume_" + k: a for k, a in self._control.to_arrays().items()})
         return d
 
     @classmethod
@@ -431,9 +467,11 @@ class WaterSolver:
             if not sub:
                 raise ValueError("water state lacks the particle level set")
             p = pls.ParticleLevelSet.from_arrays(sub)
+        control = {k[7:]: a for k, a in d.items() if k.startswith("volume_")}
         out = cls(settings, d["phi"], velocity=(d["u"], d["v"], d["w"]), solid=d.get("solid"), _pls=p,
                   _steps=int(d["steps"]), _active=d["active"], _pressure=d.get("pressure"),
-                  _pressure_prev=d.get("pressure_prev"), _pressure_dt=float(d.get("pressure_dt", 0.0)))
+                  _pressure_prev=d.get("pressure_prev"), _pressure_dt=float(d.get("pressure_dt", 0.0)),
+                  _control=control or None)
         if "max_speed" in d:
             out._max_speed = float(d["max_speed"])  # the CFL speed exactly as the step left it
         return out

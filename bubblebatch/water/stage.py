@@ -24,7 +24,7 @@ def water_settings(cfg: dict) -> WaterSettings:
         up_axis="xyz".index(d["up_axis"]), open_top=d["open_top"], gravity=w["gravity"], density=w["density"],
         cfl=s["water_cfl"], pressure_tolerance=s["pressure_tolerance"],
         pressure_max_iterations=s["pressure_max_iterations"], advection=w["advection"], surface=w["surface"],
-        reseed_interval=w["reseed_interval"], seed=cfg["shot"]["seed"])
+        reseed_interval=w["reseed_interval"], volume_gain=w["volume_control"], seed=cfg["shot"]["seed"])
 
 
 class WaterStage:
@@ -94,7 +94,9 @@ class WaterStage:
         out = {"water": {"pressure_iterations_max": max(its) if its else 0,
                          "pressure_iterations_mean": float(np.mean(its)) if its else 0.0,
                          "pressure_residual": st["pressure_residual"], "active_tiles": st["active_tiles"],
-                         "water_volume": st["water_volume"], "max_speed": st["max_speed"],
+                         "water_volume": st["water_volume"], "surface_volume": st["surface_volume"],
+                         "volume_correction": st["volume_correction"], "volume_outflow": st["volume_outflow"],
+                         "volume_target": st["volume_target"], "max_speed": st["max_speed"],
                          "pls_particles": st["pls_particles"]},
                "wall": {"solve": self._wall}}
         self._wall, self._iterations = 0.0, []
