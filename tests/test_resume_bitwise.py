@@ -139,6 +139,7 @@ def test_resume_is_bit_identical_with_the_water_solver_and_bubbles_riding_it(tmp
     a, b = final_state(tmp_path / "a"), final_state(tmp_path / "b")
     assert a.water and set(a.water) == set(b.water)
     assert ("solid" in a.water) == collider
+    assert a.water["volume_integral"] != 0.0  # the volume control acted, and its state is in the checkpoint
     for k in a.water:
         assert np.array_equal(a.water[k], b.water[k]), k
     for k in FIELDS:

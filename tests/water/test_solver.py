@@ -136,9 +136,9 @@ def test_sloshing_for_1000_substeps_stays_finite_and_below_the_initial_potential
     slosh(1000, surface="levelset", advection="sl")
 
 
-@pytest.mark.slow
-def test_sloshing_for_1000_substeps_with_the_particle_level_set_and_bfecc():
-    slosh(1000, volume_tolerance=0.02)
+def test_a_closed_slosh_keeps_its_volume_to_half_a_percent_over_1000_substeps():
+    """The default water (PLS, BFECC, the volume control) under a lid."""
+    slosh(1000, volume_tolerance=0.005, open_top=False)
 
 
 def _state_equal(a, b):
@@ -165,6 +165,7 @@ def test_to_arrays_and_from_arrays_continue_bit_for_bit():
     for _ in range(4):
         resumed.step(resumed.max_dt())
     assert resumed.steps == straight.steps == 8
+    assert straight.to_arrays()["volume_integral"] != 0.0  # the volume control's state is in it
     _state_equal(straight.to_arrays(), resumed.to_arrays())
     assert resumed.max_dt() == straight.max_dt()
 

@@ -1,9 +1,10 @@
 """Water volume conservation: the measure on exact shapes, the open top as an outflow (not a source),
-the divergence-free air band of the velocity extension, and a coarse dam break.
+the divergence-free air band of the velocity extension, the particle level set on its own (a thin
+sheet, a falling drop, the dam break without the volume control) and the volume control (the dam break
+held to 1 %, off reproducing the surface method, its account of the outflow).
 
-Measured on shots/dam_break.toml (dx 0.01, PLS + BFECC, 1 s; /work/notes/volume): the water grew 15 %
-because the clamped sampling of φ made the open top a source (41 % of the water came in through it);
-with air above the top, 0.89 V0 with 9 % gone out through the top as the run-up leaves the box.
+The dam break is shots/dam_break.toml's tank and column, water only (bench/bench_volume.py measures it
+stage by stage, at 1 cm and 5 mm).
 """
 
 from __future__ import annotations
@@ -111,21 +112,105 @@ def test_the_band_projection_is_zero_for_water_at_rest_and_bitwise_repeatable():
     assert all(not q.any() for q in z)
 
 
-def test_a_coarse_dam_break_does_not_gain_water():
-    """The dam break of shots/dam_break.toml at dx 0.02 for 1 s. Measured: the old solver peaked at
-    1.127 V0 (its top fed water back in); with air above the open top, 0.79-0.90 V0 with 7-10 % gone
-    out through the top (the run-up leaves the 0.3 m box) and never above 1.01 V0."""
-    s = WaterSettings(domain_min=(0, 0, 0), domain_max=(0.4, 0.3, 0.16), dx=0.02, advection="bfecc", surface="pls", seed=1)
+def _dam_break(dx, seconds, open_top=True, **kw):
+    """shots/dam_break.toml's tank and column (water only) for ``seconds``: per 1/24 s frame, the water
+    volume, the control's target (V0 less the outflow through the open top) and the surface's own volume
+    (the water volume less the control's correction), each over V0."""
+    s = WaterSettings(domain_min=(0, 0, 0), domain_max=(0.4, 0.5, 0.16), dx=dx, advection="bfecc", surface="pls",
+                      open_top=open_top, seed=1, **kw)
     ws = WaterSolver.from_shapes(s, boxes=[((0, 0, 0), (0.14, 0.22, 0.16))])
     v0 = ws.water_volume()
-    t, most = 0.0, 0.0
-    while t < 1.0 - 1e-12:
-        dt = min(ws.max_dt(), 1.0 - t)
-        ws.step(dt)
-        t += dt
-        most = max(most, ws.water_volume() / v0)
-    assert most <= 1.02
-    assert ws.water_volume() / v0 >= 0.75
+    frames = []
+    t = 0.0
+    for f in range(1, int(round(seconds * 24)) + 1):
+        while t < f / 24.0 - 1e-12:
+            dt = min(ws.max_dt(), f / 24.0 - t)
+            ws.step(dt)
+            t += dt
+        st = ws.last_stats()
+        frames.append((st["water_volume"] / v0, st["volume_target"] / v0, st["surface_volume"] / v0))
+    return np.array(frames)
+
+
+def _worst(frames):
+    """The largest |V / V_target - 1| over the frames."""
+    return float(np.abs(frames[:, 0] / frames[:, 1] - 1.0).max())
+
+
+def test_the_volume_control_holds_a_coarse_dam_break_to_1_percent_over_3_s():
+    frames = _dam_break(0.02, 3.0)
+    assert _worst(frames) <= 0.01
+    assert frames[-1, 1] < 1.0  # some of the run-up left through the open top, and the target follows it
+
+
+def test_the_particle_level_set_alone_keeps_a_coarse_dam_break_within_5_percent_over_3_s():
+    frames = _dam_break(0.02, 3.0, volume_gain=0.0)
+    assert _worst(frames) <= 0.05
+    np.testing.assert_array_equal(frames[:, 2], frames[:, 0])  # no correction
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("open_top", [True, False])
+@pytest.mark.parametrize("gain,tolerance", [(None, 0.01), (0.0, 0.05)])
+def test_the_dam_break_at_1_cm_keeps_its_volume_over_3_s(open_top, gain, tolerance):
+    frames = _dam_break(0.01, 3.0, open_top=open_top, **({} if gain is None else {"volume_gain": gain}))
+    assert _worst(frames) <= tolerance
+
+
+@pytest.mark.parametrize("shape", ["sheet", "drop"])
+def test_a_thin_sheet_and_a_drop_keep_their_volume_when_they_hit_the_floor(shape):
+    """Without the volume control: a sheet 3 cells thick and a drop of radius 4 cells fall 0.1 m onto
+    the floor of a 12 x 20 x 12-cell box and spread into a layer about 2 cells deep."""
+    s = WaterSettings(domain_min=(0, 0, 0), domain_max=(0.12, 0.2, 0.12), dx=0.01, volume_gain=0.0, seed=3)
+    if shape == "sheet":
+        ws = WaterSolver.from_shapes(s, boxes=[((0.02, 0.1, 0.0), (0.1, 0.13, 0.12))])
+    else:
+        ws = WaterSolver.from_shapes(s, spheres=[((0.06, 0.14, 0.06), 0.04)])
+    v0 = ws.water_volume()
+    ratios = []
+    t = 0.0
+    for k in range(1, 21):  # every 0.025 s to 0.5 s; the water reaches the floor at about 0.15 s
+        while t < 0.025 * k - 1e-12:
+            dt = min(ws.max_dt(), 0.025 * k - t)
+            ws.step(dt)
+            t += dt
+        ratios.append(ws.water_volume() / v0)
+    assert ws.last_stats()["max_speed"] > 0.5  # it fell and splashed
+    assert np.abs(np.array(ratios) - 1.0).max() <= 0.02
+
+
+def test_with_the_control_off_the_water_is_the_surface_methods_own_and_on_its_correction_is_booked():
+    """Off: no source, no correction, the surface's volume is the water's. On: the water volume less the
+    booked correction is what the surface method alone would have (the off run's volume, to 0.5 % of
+    V0 over 1 s of the coarse dam break), so the correction shows in the stats."""
+    off = _dam_break(0.02, 1.0, volume_gain=0.0)
+    on = _dam_break(0.02, 1.0)
+    np.testing.assert_array_equal(off[:, 2], off[:, 0])
+    assert np.abs(on[:, 0] - on[:, 2]).max() > 0.005  # the control did correct
+    assert np.abs(on[:, 2] - off[:, 0]).max() <= 0.005
+
+
+def test_the_shot_default_gain_is_the_solvers():
+    from bubblebatch.shot.schema import SECTIONS
+    from bubblebatch.water.solver import VOLUME_GAIN
+
+    water = next(sec for sec in SECTIONS if sec.name == "water")
+    assert water.by_name["volume_control"].default == VOLUME_GAIN == WaterSettings().volume_gain > 0
+
+
+def test_the_open_top_outflow_is_booked_and_a_closed_lid_has_none():
+    n, dx = 8, 0.1
+    phi, u, v, w, _ = _film_at_the_top(n, dx)
+    v = -v  # rising at 1 m/s: the top row (a full cell of water) leaves in 0.1 s
+    v[:, 0, :] = 0.0
+    s = WaterSettings(domain_min=(0, 0, 0), domain_max=(n * dx,) * 3, dx=dx, gravity=0.0, surface="levelset")
+    ws = WaterSolver(s, phi, velocity=(u, v, w))
+    ws.step(0.05)
+    # the top cells are water 0.5 dx below the film's top face: the flux is 1 m/s over n² faces
+    assert ws.last_stats()["volume_outflow"] == pytest.approx(0.05 * n * n * dx * dx, rel=1e-12)
+    closed = WaterSolver(WaterSettings(**{**s.to_dict(), "open_top": False}), phi, velocity=(u, v, w))
+    closed.step(0.05)
+    assert closed.last_stats()["volume_outflow"] == 0.0
 
 
 def test_the_divergence_free_band_is_the_air_within_its_reach_of_the_water():
