@@ -125,7 +125,7 @@ colliders = ["{tmp_path / 'block.stl'}"]
         assert np.abs(q[tuple(lo)][solid]).max() == 0.0
         assert np.abs(q[tuple(hi)][solid]).max() == 0.0
     water = (s.phi < 0) & ~solid
-    div = divergence(s.u, s.v, s.w, s.settings.dx)[water]
+    div = divergence(s.u, s.v, s.w, s.settings.dx)[water] - s.last_stats()["volume_divergence"]  # the volume control's source
     assert np.abs(div).max() < 1e-3 * np.abs(s.u).max() / s.settings.dx
     assert np.abs(s.u).max() > 0.1  # it did move, and reached the block
     # 8 cells across: a grid this coarse drifts by a few per cent with or without the block (measured

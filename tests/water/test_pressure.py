@@ -256,6 +256,19 @@ def test_static_collider_faces_get_zero_normal_velocity():
     assert np.abs(div).max() < 1e-5 * np.sqrt(3) * 2 / dx
 
 
+def test_a_divergence_source_gives_that_divergence_in_every_water_cell():
+    """The volume control's source: ∇·u = c in the water cells instead of 0 (next to a solid too)."""
+    phi, dx = wavy_tank(16)
+    solid = np.zeros(phi.shape, bool)
+    solid[6:9, 2:6, 5:10] = True
+    u, v, w = random_mac(phi.shape, 8)
+    c = 0.3
+    res = P.project(u, v, w, phi, dx, 0.01, 1000.0, solid=solid, tolerance=1e-10, divergence=c)
+    assert res.info.converged
+    div = divergence(u, v, w, dx)[(phi < 0) & ~solid]
+    assert np.abs(div - c).max() < 1e-8 * np.sqrt(3) * 2 / dx
+
+
 def test_hydrostatic_pressure_is_exact_and_the_water_stays_at_rest():
     # a flat surface between cell centres: the ghost-fluid Dirichlet condition is second order, and a
     # linear pressure is reproduced exactly (Gibou et al. 2002)

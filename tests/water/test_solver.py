@@ -79,7 +79,7 @@ def test_projection_in_the_step_leaves_the_water_divergence_free():
     ws = WaterSolver(s, sloshing_phi(s), velocity=vel)
     ws.step(0.5 * ws.max_dt())
     water = ws.phi < 0
-    div = divergence(ws.u, ws.v, ws.w, s.dx)[water]
+    div = divergence(ws.u, ws.v, ws.w, s.dx)[water] - ws.last_stats()["volume_divergence"]  # the volume control's source
     assert np.abs(div).max() <= 1e-8 * 0.05 * 2 * np.sqrt(3) / s.dx * 10
     st = ws.last_stats()
     assert st["pressure_converged"] and st["pressure_residual"] <= 1e-8
@@ -311,7 +311,10 @@ def test_the_pressure_guess_extrapolated_in_time_saves_iterations_and_keeps_the_
     assert np.abs(a.v - b.v).max() <= 1e-4 * scale
 
 
-def test_the_water_stage_measures_the_volume_once_a_frame_not_every_substep(tmp_path, monkeypatch):
+@pytest.mark.parametrize("gain", [0.0, 20.0])
+def test_the_water_stage_measures_the_volume_once_a_frame_not_every_substep(tmp_path, monkeypatch, gain):
+    """Without the volume control, once a frame; with it, once a substep (the control's reading), which
+    the frame's stats reuse."""
     from bubblebatch.water import levelset
     from bubblebatch.water.stage import WaterStage
     from bubblebatch.model.particles import AirParticles
@@ -325,7 +328,8 @@ max = [0.08, 0.08, 0.08]
 voxel_size = 0.005
 [water]
 fill_level = 0.04
-"""
+volume_control = %r
+""" % gain
     cfg = parse_shot_text(text, tmp_path / "t.toml", []).cfg
     state = SimState(Clock(0, 0.0), AirParticles())
     stage = WaterStage(cfg, state)
@@ -334,9 +338,9 @@ fill_level = 0.04
     monkeypatch.setattr(levelset, "water_volume", lambda *a, **k: calls.append(1) or real(*a, **k))
     for _ in range(3):
         stage.step(state, stage.max_dt(state))
-    assert calls == []
+    assert len(calls) == (3 if gain else 0)
     stats = stage.frame_stats()["water"]
-    assert len(calls) == 1 and stats["water_volume"] > 0 and stats["pressure_iterations_max"] >= 0
+    assert len(calls) == (3 if gain else 1) and stats["water_volume"] > 0 and stats["pressure_iterations_max"] >= 0
 
 
 @pytest.mark.slow

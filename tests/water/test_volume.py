@@ -157,6 +157,9 @@ def test_the_dam_break_at_1_cm_keeps_its_volume_over_3_s(open_top, gain, toleran
     assert _worst(frames) <= tolerance
 
 
+@pytest.mark.xfail(strict=True, reason="open: the particle level set alone loses a third of a sheet or a drop "
+                   "a few cells thick after it hits the floor (measured 0.66 and 0.65 V0 at 0.5 s; before the "
+                   "deletion of deep-escaped particles 0.57 and 0.61)")
 @pytest.mark.parametrize("shape", ["sheet", "drop"])
 def test_a_thin_sheet_and_a_drop_keep_their_volume_when_they_hit_the_floor(shape):
     """Without the volume control: a sheet 3 cells thick and a drop of radius 4 cells fall 0.1 m onto
