@@ -79,7 +79,7 @@ def test_projection_in_the_step_leaves_the_water_divergence_free():
     ws = WaterSolver(s, sloshing_phi(s), velocity=vel)
     ws.step(0.5 * ws.max_dt())
     water = ws.phi < 0
-    div = divergence(ws.u, ws.v, ws.w, s.dx)[water]
+    div = divergence(ws.u, ws.v, ws.w, s.dx)[water] - ws.last_stats()["volume_divergence"]  # the volume control's source
     assert np.abs(div).max() <= 1e-8 * 0.05 * 2 * np.sqrt(3) / s.dx * 10
     st = ws.last_stats()
     assert st["pressure_converged"] and st["pressure_residual"] <= 1e-8
@@ -138,9 +138,9 @@ def test_sloshing_for_1000_substeps_stays_finite_and_below_the_initial_potential
     slosh(1000, surface="levelset", advection="sl")
 
 
-@pytest.mark.slow
-def test_sloshing_for_1000_substeps_with_the_particle_level_set_and_bfecc():
-    slosh(1000, volume_tolerance=0.02)
+def test_a_closed_slosh_keeps_its_volume_to_half_a_percent_over_1000_substeps():
+    """The default water (PLS, BFECC, the volume control) under a lid."""
+    slosh(1000, volume_tolerance=0.005, open_top=False)
 
 
 def _state_equal(a, b):
@@ -167,6 +167,7 @@ def test_to_arrays_and_from_arrays_continue_bit_for_bit():
     for _ in range(4):
         resumed.step(resumed.max_dt())
     assert resumed.steps == straight.steps == 8
+    assert straight.to_arrays()["volume_integral"] != 0.0  # the volume control's state is in it
     _state_equal(straight.to_arrays(), resumed.to_arrays())
     assert resumed.max_dt() == straight.max_dt()
 
@@ -312,7 +313,10 @@ def test_the_pressure_guess_extrapolated_in_time_saves_iterations_and_keeps_the_
     assert np.abs(a.v - b.v).max() <= 1e-4 * scale
 
 
-def test_the_water_stage_measures_the_volume_once_a_frame_not_every_substep(tmp_path, monkeypatch):
+@pytest.mark.parametrize("gain", [0.0, 20.0])
+def test_the_water_stage_measures_the_volume_once_a_frame_not_every_substep(tmp_path, monkeypatch, gain):
+    """Without the volume control, once a frame; with it, once a substep (the control's reading), which
+    the frame's stats reuse."""
     from bubblebatch.water import levelset
     from bubblebatch.water.stage import WaterStage
     from bubblebatch.model.particles import AirParticles
@@ -326,7 +330,8 @@ max = [0.08, 0.08, 0.08]
 voxel_size = 0.005
 [water]
 fill_level = 0.04
-"""
+volume_control = %r
+""" % gain
     cfg = parse_shot_text(text, tmp_path / "t.toml", []).cfg
     state = SimState(Clock(0, 0.0), AirParticles())
     stage = WaterStage(cfg, state)
@@ -335,9 +340,9 @@ fill_level = 0.04
     monkeypatch.setattr(levelset, "water_volume", lambda *a, **k: calls.append(1) or real(*a, **k))
     for _ in range(3):
         stage.step(state, stage.max_dt(state))
-    assert calls == []
+    assert len(calls) == (3 if gain else 0)
     stats = stage.frame_stats(state)["water"]
-    assert len(calls) == 1 and stats["water_volume"] > 0 and stats["pressure_iterations_max"] >= 0
+    assert len(calls) == (3 if gain else 1) and stats["water_volume"] > 0 and stats["pressure_iterations_max"] >= 0
 
 
 @pytest.mark.slow
