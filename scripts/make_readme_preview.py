@@ -1,7 +1,7 @@
 """Regenerate docs/demo_preview.png, the README's picture of the demo: ``python scripts/make_readme_preview.py``.
 
 Runs shots/demo.toml into a temporary folder with its exports off (the frame caches are all a preview
-reads), then draws frames 8 to 48 every 8 from the front with ``bubblebatch preview``. ``--run DIR``
+reads), then draws frames 6 to 46 every 8 from the front with ``bubblebatch preview``. ``--run DIR``
 draws an existing run of the demo instead of simulating it again.
 """
 
@@ -29,7 +29,7 @@ def main() -> None:
             subprocess.run(bb + ["simulate", str(ROOT / "shots" / "demo.toml"), "--out", str(run),
                                  "--set", "output.particles=[]", "--set", "output.grids=[]"], check=True)
         OUT.parent.mkdir(exist_ok=True)
-        subprocess.run(bb + ["preview", str(run), "--frames", "8:48:8", "--view", "front", "--size", "960x300",
+        subprocess.run(bb + ["preview", str(run), "--frames", "6:46:8", "--view", "front", "--size", "960x300",
                              "--out", str(OUT), "--overwrite"], check=True)
     print(f"{OUT.relative_to(ROOT)}: {OUT.stat().st_size / 1024:.0f} KiB")
 
