@@ -1,13 +1,13 @@
 """Target control benchmarks: the control term's cost per substep at paper scale, and shape error
 against run time for shots/shape.toml.
 
-    python -m bench control [--quick] [--frames N]      (or: make bench)
+    python -c "from bench.bench_control import main; main(['--frames', '12'])"   (make bench: every frame)
 
 1. Cost: ~14k air particles (6 mm bubbles) gathered in a box target sized to their air, default
    spacing and kernel: the bubble step (prepare + step) with the targets term, and the term's share
    of it (median of 7 substeps).
 2. Shape error: shots/shape.toml run for --frames frames (default: the whole shot) at three particle
-   sizes and two values each of control_spacing and k_ctl (one changed at a time from the shot's),
+   sizes (0.7, 0.5, 0.4 mm) and two values each of control_spacing and k_ctl (one changed at a time),
    wall time beside inside, coverage, Chamfer (mean, p95) and t90 at the last frame.
 Figures go to bench/out/control.json and bench/out/control.png.
 """
@@ -135,7 +135,8 @@ def main(argv=None):
     result["cost"] = c
     print(f"  {c['particles']} particles, {c['control_particles']} control particles: bubble step {c['step_ms']:.1f} ms,"
           f" targets {c['targets_ms']:.1f} ms = {100 * c['targets_share']:.0f} % of it")
-    variants = [[]] + [[f"bubbles.particle_radius={r}"] for r in (0.0007, 0.0004)] \
+    # particle size: 4 mm bubbles hold at least min_particles, so the coarse variant lowers it too
+    variants = [[], ["bubbles.particle_radius=0.0007", "bubbles.min_particles=8"], ["bubbles.particle_radius=0.0004"]] \
         + [[f"targets[0].control_spacing={s}"] for s in (0.0015, 0.003)] \
         + [[f"targets[0].k_ctl={k}"] for k in (20.0, 150.0)]
     if quick:
