@@ -102,7 +102,17 @@ def _compact(buffer, counts, offsets, indices):
             indices[o + k] = buffer[i, k]
 
 
-def find_neighbours(x: np.ndarray, support: np.ndarray, capacity: int = 64) -> Neighbours:
+DEFAULT_CAPACITY = 64
+
+
+def capacity_for(nbrs: Neighbours) -> int:
+    """A row capacity for the next search of particles that have moved little since ``nbrs``: the longest
+    row with a quarter to spare, so that the search rarely needs its retry (the lists do not depend on it)."""
+    longest = int(np.diff(nbrs.offsets).max()) if len(nbrs.offsets) > 1 else 0
+    return max(DEFAULT_CAPACITY, longest + longest // 4 + 1)
+
+
+def find_neighbours(x: np.ndarray, support: np.ndarray, capacity: int = DEFAULT_CAPACITY) -> Neighbours:
     """All pairs closer than max(H_i, H_j), as symmetric CSR lists (one search pass into fixed-capacity
     rows, then a compaction; a row that overflows makes one retry with room for the largest)."""
     n = len(x)

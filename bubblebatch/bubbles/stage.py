@@ -87,6 +87,7 @@ class BubbleStage:
         self._prep: _Prepared | None = None
         self._frame = _FrameCounters()
         self.bubble_count = 0
+        self._nbr_capacity = neighbours.DEFAULT_CAPACITY  # row capacity of the next neighbour search
 
     # -- prepare: forces from the current state ---------------------------------------------------------
     def prepare(self, state: SimState, t: float | None = None) -> None:
@@ -97,7 +98,8 @@ class BubbleStage:
         t0 = time.perf_counter()
         fc = self._frame
         support = SUPPORT_PER_RADIUS * p.radius
-        nbrs = neighbours.find_neighbours(p.x, support)
+        nbrs = neighbours.find_neighbours(p.x, support, self._nbr_capacity)
+        self._nbr_capacity = neighbours.capacity_for(nbrs)
         t0 = fc.clock("neighbours", t0)
         mass = self.w["air_density"] * p.volume
         rho = sph.density(p.x, mass, support, nbrs.offsets, nbrs.indices) if n else np.zeros(0)
