@@ -48,7 +48,7 @@ _OPTIONS = dict(cache=True, fastmath=False, nogil=True, error_model="numpy")
 
 # Below this many items (the length of a kernel's first argument) a parallel="auto" kernel runs its
 # serial build: waking worker threads costs more than a small loop, and much more on a busy machine.
-PARALLEL_MIN_ITEMS = 20_000
+PARALLEL_MIN_ITEMS = 10_000
 
 
 def _renamed(fn, suffix: str):
