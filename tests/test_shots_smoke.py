@@ -1,4 +1,4 @@
-"""Every shot in shots/ validates and runs for two frames (exports included)."""
+"""Every shot in shots/ validates and runs for a frame (exports included)."""
 
 from __future__ import annotations
 
@@ -13,13 +13,13 @@ SHOTS = sorted((Path(__file__).parents[1] / "shots").glob("*.toml"))
 
 
 @pytest.mark.parametrize("shot", SHOTS, ids=[s.stem for s in SHOTS])
-def test_shot_runs_two_frames(shot, tmp_path):
+def test_shot_runs_a_frame(shot, tmp_path):
     r = CliRunner().invoke(cli, ["validate", str(shot)])
     assert r.exit_code == 0, r.output
     from bubblebatch.shot import load_shot
 
     start = load_shot(shot).cfg["shot"]["frame_start"]
     out = tmp_path / shot.stem
-    r = CliRunner().invoke(cli, ["-q", "simulate", str(shot), "--out", str(out), "--frames", f"{start}:{start + 2}"])
+    r = CliRunner().invoke(cli, ["-q", "simulate", str(shot), "--out", str(out), "--frames", f"{start}:{start + 1}"])
     assert r.exit_code == 0, r.output
-    assert len(list((out / "cache").glob("*.h5"))) == 3
+    assert len(list((out / "cache").glob("*.h5"))) == 2

@@ -173,20 +173,24 @@ def cloud_state(cfg, centre, n_side=5, diameter_mm=4.0, gap=0.0045):
     return packed_bubbles(cfg, centres, [diameter_mm] * len(centres))
 
 
-def gather(tmp_path, seconds, weighted=True, target_extra="", n_side=5, position="[0.04, 0.06, 0.04]"):
+# 64 bubbles of 4 mm (2.1 cm^3 of air) beneath a 2.0 cm^3 box 2.2 cm above their centre
+GATHER_BOX = (0.016, 0.0112, 0.0112)
+
+
+def gather(tmp_path, seconds, weighted=True, target_extra="", n_side=4, position="[0.04, 0.06, 0.04]"):
     from bubblebatch.bubbles.stage import BubbleStage
     from bubblebatch.model.water_field import StillWater
     from tests.conftest import advance
 
     shot = shot_with(tmp_path, f"""
         [[targets]]
-        mesh = "{box_mesh(tmp_path, extents=(0.02, 0.014, 0.014))}"
+        mesh = "{box_mesh(tmp_path, extents=GATHER_BOX)}"
         position = {position}
         ramp_in = 0
         {target_extra}
         """)
     cfg = shot.cfg
-    state = cloud_state(cfg, [0.04, 0.03, 0.04], n_side=n_side)
+    state = cloud_state(cfg, [0.04, 0.038, 0.04], n_side=n_side)
     stage = BubbleStage(cfg, StillWater(1, cfg["water"]["fill_level"], []))
     control = next(t for t in stage.terms if t.name == "targets")
     for tg in control.targets:
@@ -195,29 +199,41 @@ def gather(tmp_path, seconds, weighted=True, target_extra="", n_side=5, position
     return state, stage, control
 
 
-def test_a_cloud_released_beneath_a_box_fills_it(tmp_path):
-    # 125 bubbles of 4 mm (4.2 cm^3 of air) for a 3.9 cm^3 box 2 cm above them
-    state, stage, control = gather(tmp_path, 0.4)
+# released after frame 10 (which ends at 9/24 s = 0.375 s) with a ramp out to 0.458 s
+RELEASE = "frame_end = 10\nramp_out = 2"
+
+
+@pytest.fixture(scope="module")
+def gathered(tmp_path_factory):
+    """The cloud after 0.35 s beneath the box, with the density weighting of eq. (6) and with beta = 1."""
+    return {weighted: gather(tmp_path_factory.mktemp("gather"), 0.35, weighted=weighted, target_extra=RELEASE)
+            for weighted in (True, False)}
+
+
+def test_a_cloud_released_beneath_a_box_fills_it(gathered):
+    state, _, control = gathered[True]
     m = control.frame_stats(state)["targets"][0]
     assert m["inside"] >= 0.9, m
     assert m["coverage"] >= 0.85, m
 
 
-def test_density_weighting_fills_the_box_more_evenly(tmp_path):
-    (tmp_path / "w").mkdir()
-    (tmp_path / "c").mkdir()
-    a, _, ca = gather(tmp_path / "w", 0.5)
-    b, _, cb = gather(tmp_path / "c", 0.5, weighted=False)
+def test_density_weighting_fills_the_box_more_evenly(gathered):
+    (a, _, ca), (b, _, cb) = gathered[True], gathered[False]
     ua = ca.frame_stats(a)["targets"][0]["uniformity"]
     ub = cb.frame_stats(b)["targets"][0]["uniformity"]
     assert ua < ub, (ua, ub)
 
 
-def test_after_release_the_control_is_zero_and_the_cloud_rises(tmp_path):
+def test_after_release_the_control_is_zero_and_the_cloud_rises(gathered):
+    import copy
+
+    from bubblebatch.bubbles.stage import BubbleStage
     from tests.conftest import advance
 
-    # frame 10 ends at 9/24 s = 0.375 s, the ramp out at 0.458 s
-    state, stage, control = gather(tmp_path, 0.35, target_extra="frame_end = 10\nramp_out = 2")
+    held_state, held_stage, _ = gathered[True]
+    state = copy.deepcopy(held_state)
+    stage = BubbleStage(held_stage.cfg, held_stage.water)
+    control = next(t for t in stage.terms if t.name == "targets")
     vol = state.particles.volume
     held = np.average(state.particles.v[:, 1], weights=vol)
     advance(state, stage, 0.15)
@@ -230,8 +246,9 @@ def test_after_release_the_control_is_zero_and_the_cloud_rises(tmp_path):
 
 
 def test_a_keyframed_target_carries_the_cloud(tmp_path):
-    state, stage, control = gather(tmp_path, 0.9, position="[[1, [0.03, 0.06, 0.04]], [9, [0.03, 0.06, 0.04]], "
-                                   "[21, [0.05, 0.06, 0.04]]]")
+    # gathered by 0.3 s, then carried 2 cm along x from frame 8 to frame 14 (0.29 s to 0.54 s)
+    state, stage, control = gather(tmp_path, 0.65, position="[[1, [0.03, 0.06, 0.04]], [8, [0.03, 0.06, 0.04]], "
+                                   "[14, [0.05, 0.06, 0.04]]]")
     x = np.average(state.particles.x[:, 0], weights=state.particles.volume)
     assert abs(x - 0.05) < 0.004, x
     assert control.frame_stats(state)["targets"][0]["inside"] > 0.8
