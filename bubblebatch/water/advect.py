@@ -107,8 +107,8 @@ def _tile_of(m, nt):
     return min(m // TILE, nt - 1)
 
 
-# One row of samples (i, j, k0..k1) of each pass. Inlined into the drivers below once per sample grid
-# with ``kind`` a constant, so that each copy's loop has no branch on it and vectorises.
+# One row of samples (i, j, k0..k1) of each pass. Inlined into a row kernel per sample grid with
+# ``kind`` a constant, so that each copy's loop has no branch on it and vectorises.
 
 
 @kernel(inline=True)
@@ -135,6 +135,71 @@ def _compensate_row(q, q_hat, u, v, w, kind, dt_dx, i, j, k0, k1, q_tilde):
         q_tilde[i, j, k] = q[i, j, k] + 0.5 * (q[i, j, k] - trilerp(q_hat, a, b, c))
 
 
+# One compiled row function per pass and sample grid, each a serial kernel of its own: the prange
+# drivers below then stay small, which is what Numba's parallel compilation is slow on (a driver with the
+# four rows inlined took over 40 s to compile).
+
+
+@kernel
+def _sl_row_cell(q, u, v, w, dt_dx, i, j, k0, k1, out):
+    _sl_row(q, u, v, w, CELL, dt_dx, i, j, k0, k1, out)
+
+
+@kernel
+def _sl_row_u(q, u, v, w, dt_dx, i, j, k0, k1, out):
+    _sl_row(q, u, v, w, U_FACE, dt_dx, i, j, k0, k1, out)
+
+
+@kernel
+def _sl_row_v(q, u, v, w, dt_dx, i, j, k0, k1, out):
+    _sl_row(q, u, v, w, V_FACE, dt_dx, i, j, k0, k1, out)
+
+
+@kernel
+def _sl_row_w(q, u, v, w, dt_dx, i, j, k0, k1, out):
+    _sl_row(q, u, v, w, W_FACE, dt_dx, i, j, k0, k1, out)
+
+
+@kernel
+def _forward_row_cell(q, u, v, w, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz):
+    _forward_row(q, u, v, w, CELL, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+
+
+@kernel
+def _forward_row_u(q, u, v, w, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz):
+    _forward_row(q, u, v, w, U_FACE, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+
+
+@kernel
+def _forward_row_v(q, u, v, w, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz):
+    _forward_row(q, u, v, w, V_FACE, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+
+
+@kernel
+def _forward_row_w(q, u, v, w, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz):
+    _forward_row(q, u, v, w, W_FACE, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+
+
+@kernel
+def _compensate_row_cell(q, q_hat, u, v, w, dt_dx, i, j, k0, k1, q_tilde):
+    _compensate_row(q, q_hat, u, v, w, CELL, dt_dx, i, j, k0, k1, q_tilde)
+
+
+@kernel
+def _compensate_row_u(q, q_hat, u, v, w, dt_dx, i, j, k0, k1, q_tilde):
+    _compensate_row(q, q_hat, u, v, w, U_FACE, dt_dx, i, j, k0, k1, q_tilde)
+
+
+@kernel
+def _compensate_row_v(q, q_hat, u, v, w, dt_dx, i, j, k0, k1, q_tilde):
+    _compensate_row(q, q_hat, u, v, w, V_FACE, dt_dx, i, j, k0, k1, q_tilde)
+
+
+@kernel
+def _compensate_row_w(q, q_hat, u, v, w, dt_dx, i, j, k0, k1, q_tilde):
+    _compensate_row(q, q_hat, u, v, w, W_FACE, dt_dx, i, j, k0, k1, q_tilde)
+
+
 # ---------------------------------------------------------------------------------------------------
 # prange drivers over rows (i, j, k0, k1) of samples: each row is written by one iteration alone, so
 # the bits do not depend on the thread count. Samples in no row keep what the output array held.
@@ -147,13 +212,13 @@ def _sl_rows(q, u, v, w, kind, dt_dx, rows, out):
     for r in prange(rows.shape[0]):
         i, j, k0, k1 = rows[r, 0], rows[r, 1], rows[r, 2], rows[r, 3]
         if kind == CELL:
-            _sl_row(q, u, v, w, CELL, dt_dx, i, j, k0, k1, out)
+            _sl_row_cell(q, u, v, w, dt_dx, i, j, k0, k1, out)
         elif kind == U_FACE:
-            _sl_row(q, u, v, w, U_FACE, dt_dx, i, j, k0, k1, out)
+            _sl_row_u(q, u, v, w, dt_dx, i, j, k0, k1, out)
         elif kind == V_FACE:
-            _sl_row(q, u, v, w, V_FACE, dt_dx, i, j, k0, k1, out)
+            _sl_row_v(q, u, v, w, dt_dx, i, j, k0, k1, out)
         else:
-            _sl_row(q, u, v, w, W_FACE, dt_dx, i, j, k0, k1, out)
+            _sl_row_w(q, u, v, w, dt_dx, i, j, k0, k1, out)
 
 
 @kernel(parallel=True)
@@ -162,13 +227,13 @@ def _forward_rows(q, u, v, w, kind, dt_dx, rows, q_hat, gx, gy, gz):
     for r in prange(rows.shape[0]):
         i, j, k0, k1 = rows[r, 0], rows[r, 1], rows[r, 2], rows[r, 3]
         if kind == CELL:
-            _forward_row(q, u, v, w, CELL, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+            _forward_row_cell(q, u, v, w, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
         elif kind == U_FACE:
-            _forward_row(q, u, v, w, U_FACE, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+            _forward_row_u(q, u, v, w, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
         elif kind == V_FACE:
-            _forward_row(q, u, v, w, V_FACE, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+            _forward_row_v(q, u, v, w, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
         else:
-            _forward_row(q, u, v, w, W_FACE, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
+            _forward_row_w(q, u, v, w, dt_dx, i, j, k0, k1, q_hat, gx, gy, gz)
 
 
 @kernel(parallel=True)
@@ -177,13 +242,13 @@ def _compensate_rows(q, q_hat, u, v, w, kind, dt_dx, rows, q_tilde):
     for r in prange(rows.shape[0]):
         i, j, k0, k1 = rows[r, 0], rows[r, 1], rows[r, 2], rows[r, 3]
         if kind == CELL:
-            _compensate_row(q, q_hat, u, v, w, CELL, dt_dx, i, j, k0, k1, q_tilde)
+            _compensate_row_cell(q, q_hat, u, v, w, dt_dx, i, j, k0, k1, q_tilde)
         elif kind == U_FACE:
-            _compensate_row(q, q_hat, u, v, w, U_FACE, dt_dx, i, j, k0, k1, q_tilde)
+            _compensate_row_u(q, q_hat, u, v, w, dt_dx, i, j, k0, k1, q_tilde)
         elif kind == V_FACE:
-            _compensate_row(q, q_hat, u, v, w, V_FACE, dt_dx, i, j, k0, k1, q_tilde)
+            _compensate_row_v(q, q_hat, u, v, w, dt_dx, i, j, k0, k1, q_tilde)
         else:
-            _compensate_row(q, q_hat, u, v, w, W_FACE, dt_dx, i, j, k0, k1, q_tilde)
+            _compensate_row_w(q, q_hat, u, v, w, dt_dx, i, j, k0, k1, q_tilde)
 
 
 @kernel(parallel=True)
@@ -489,19 +554,18 @@ def _check_scheme(scheme: str) -> str:
 
 @kernel(parallel=True)
 def _stack_layer(a, extra, axis, out):
-    """out = a with the one-layer array ``extra`` appended along ``axis`` (np.concatenate, threaded)."""
+    """out = a with the one-layer array ``extra`` appended along ``axis`` (np.concatenate, threaded).
+    Element loops rather than slice copies: Numba compiles them several times faster."""
+    n0, n1, n2 = a.shape
     for i in prange(out.shape[0]):
-        if axis == 0:
-            if i < a.shape[0]:
-                out[i] = a[i]
-            else:
-                out[i] = extra[0]
-        elif axis == 1:
-            out[i, : a.shape[1]] = a[i]
-            out[i, a.shape[1]] = extra[i, 0]
-        else:
-            out[i, :, : a.shape[2]] = a[i]
-            out[i, :, a.shape[2]] = extra[i, :, 0]
+        for j in range(out.shape[1]):
+            for k in range(out.shape[2]):
+                if axis == 0:
+                    out[i, j, k] = a[i, j, k] if i < n0 else extra[0, j, k]
+                elif axis == 1:
+                    out[i, j, k] = a[i, j, k] if j < n1 else extra[i, 0, k]
+                else:
+                    out[i, j, k] = a[i, j, k] if k < n2 else extra[i, j, 0]
 
 
 def _with_air_above(q, u, v, w, dx, tiles, band, axis: int, scratch=None):
