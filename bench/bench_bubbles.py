@@ -151,6 +151,23 @@ def main(argv=None):
         result["resolution"].append(r)
         print(f"  {rp:18.2f}  {r['particles']:9d}  {r['u_m_s']:7.4f}  {r['aspect']:6.3f}  "
               f"{float(ref.get(8.0, {}).get('aspect_wellek', 'nan')):6.3f}  {r['seconds']:6.1f}")
+    print("\nwhy small bubbles come out flat: aspect against diameter, (a) the default (bubbles under min_particles"
+          "\nget smaller particles), (b) ~33 particles in every bubble (particles scale with the bubble), (c) one"
+          "\nparticle size for all (0.25 mm, so 2 mm has 33 and 6 mm 900 particles), (d) the default with the drag"
+          "\non every particle alike (no force that deforms the bubble: what is left is the packing's own shape)")
+    print("  d_mm  Wellek   (a) default       (b) 33 per bubble  (c) r = 0.25 mm    (d) drag on all")
+    cases = {"a": [], "b": ["bubbles.min_particles=33", "bubbles.particle_radius=0.01"],
+             "c": ["bubbles.min_particles=1", "bubbles.particle_radius=0.00025"],
+             "d": ["bubbles.drag_distribution=all_particles"]}
+    result["aspect_cause"] = []
+    for d in ([3.0] if quick else [2.0, 3.0, 4.0, 6.0]):
+        row = {"d_mm": d, "wellek": float(ref.get(d, {}).get("aspect_wellek", "nan"))}
+        for key, ov in cases.items():
+            r = rise(d, ov, seconds=0.4)
+            row[key] = {"aspect": r["aspect"], "u_m_s": r["u_m_s"], "particles": r["particles"], "seconds": r["seconds"]}
+        result["aspect_cause"].append(row)
+        print(f"  {d:4.1f}  {row['wellek']:6.3f}" + "".join(
+            f"   {row[k]['aspect']:5.3f} ({row[k]['particles']:4d} p)" for k in cases))
     (OUT / "bubbles.json").write_text(json.dumps(result, indent=2))
     print(f"\nwritten {OUT / 'bubbles.json'}")
 
