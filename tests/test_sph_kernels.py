@@ -247,3 +247,18 @@ def test_vorticity_kernels_match_numpy_reference():
     N = eta / np.linalg.norm(eta, axis=1, keepdims=True)
     acc_ref = 2.0 * support[:, None] * np.cross(N, w)
     assert np.allclose(acc, acc_ref, rtol=1e-4, atol=1e-6 * np.abs(acc_ref).max())
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_the_neighbour_pass_density_has_the_density_kernels_bits(parallel):
+    rng = np.random.default_rng(4)
+    x = block(spacing=1e-3, m=9, jitter=0.3)
+    support = np.where(rng.random(len(x)) < 0.3, 2e-3, 3.2e-3)  # mixed radii: H_i differs along a row
+    mass = rng.uniform(0.5e-9, 2e-9, len(x))
+    nb = neighbours.find_neighbours(x, support, capacity=8, mass=mass)  # rows overflow: the retry too
+    assert np.diff(nb.offsets).max() > 8
+    ref = sph.density(x, mass, support, nb.offsets, nb.indices, parallel=parallel)
+    np.testing.assert_array_equal(nb.density, ref)
+    plain = neighbours.find_neighbours(x, support, capacity=8)
+    assert plain.density is None
+    np.testing.assert_array_equal(plain.indices, nb.indices)

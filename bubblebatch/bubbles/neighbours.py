@@ -6,22 +6,27 @@ whatever the domain's size); a candidate counts only if its own cell is the quer
 collisions never duplicate a neighbour. Each particle writes only its own CSR row (no scatter races),
 and the row order is fixed by the cell loop and the stable sort: the lists are the same whatever the
 thread count. A pair (i, j) is a neighbour pair when |x_i - x_j| < max(H_i, H_j), so lists are symmetric.
+Given the particles' masses, the same pass sums the SPH density rho_i = sum_j m_j W(x_ij, H_i) over the
+row (bubblebatch.bubbles.sph.density, the same terms in the same order: the same bits).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import prange
 
 from ..jit import kernel
+from .kernels import cubic_w
 
 
 @dataclass
 class Neighbours:
     offsets: np.ndarray  # (n+1,) int64: row i is indices[offsets[i]:offsets[i+1]]
     indices: np.ndarray  # (nnz,) int64, j != i
+    density: np.ndarray | None = None  # (n,) SPH density, kg/m^3, when the search was given masses
 
     def row(self, i: int) -> np.ndarray:
         return self.indices[self.offsets[i]:self.offsets[i + 1]]
@@ -59,16 +64,19 @@ def _build_table(x, inv_cell, mask):
 
 
 @kernel(parallel="auto")
-def _query(x, support, cells, order, start, mask, xs, hs, cs, buffer, counts):
+def _query(x, support, cells, order, start, mask, xs, hs, cs, buffer, counts, mass, rho):
     """Fill row i of ``buffer`` (capacity buffer.shape[1]) with i's neighbours; counts[i] is their number,
     which may exceed the capacity (the caller then retries with a larger buffer).
-    xs, hs, cs: positions, supports and cells in bucket order, so a bucket is read contiguously."""
+    xs, hs, cs: positions, supports and cells in bucket order, so a bucket is read contiguously.
+    With ``mass`` of length n, rho[i] = m_i W(0, H_i) + sum over the row of m_j W(r_ij, H_i)."""
     n = x.shape[0]
     cap = buffer.shape[1]
+    with_density = mass.shape[0] == n
     for i in prange(n):
         k = 0
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         hi = support[i]
+        acc = mass[i] * cubic_w(0.0, hi) if with_density else 0.0
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 for dx in range(-1, 2):
@@ -90,7 +98,11 @@ def _query(x, support, cells, order, start, mask, xs, hs, cs, buffer, counts):
                             if k < cap:
                                 buffer[i, k] = j
                             k += 1
+                            if with_density:
+                                acc += mass[j] * cubic_w(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), hi)
         counts[i] = k
+        if with_density:
+            rho[i] = acc
 
 
 @kernel(parallel="auto")
@@ -112,24 +124,28 @@ def capacity_for(nbrs: Neighbours) -> int:
     return max(DEFAULT_CAPACITY, longest + longest // 4 + 1)
 
 
-def find_neighbours(x: np.ndarray, support: np.ndarray, capacity: int = DEFAULT_CAPACITY) -> Neighbours:
+def find_neighbours(x: np.ndarray, support: np.ndarray, capacity: int = DEFAULT_CAPACITY,
+                    mass: np.ndarray | None = None) -> Neighbours:
     """All pairs closer than max(H_i, H_j), as symmetric CSR lists (one search pass into fixed-capacity
-    rows, then a compaction; a row that overflows makes one retry with room for the largest)."""
+    rows, then a compaction; a row that overflows makes one retry with room for the largest), and the
+    SPH density when ``mass`` (kg) is given."""
     n = len(x)
     if n == 0:
-        return Neighbours(np.zeros(1, np.int64), np.zeros(0, np.int64))
+        return Neighbours(np.zeros(1, np.int64), np.zeros(0, np.int64), None if mass is None else np.zeros(0))
     cell = float(support.max())
     table = 1 << max(4, int(2 * n - 1).bit_length())
     cells, order, start = _build_table(x, 1.0 / cell, table - 1)
     xs, hs, cs = x[order], support[order], cells[order]
     counts = np.empty(n, np.int64)
     buffer = np.empty((n, capacity), np.int64)
-    _query(x, support, cells, order, start, table - 1, xs, hs, cs, buffer, counts)
+    m = np.zeros(0) if mass is None else np.ascontiguousarray(mass, float)
+    rho = np.empty(len(m))
+    _query(x, support, cells, order, start, table - 1, xs, hs, cs, buffer, counts, m, rho)
     if counts.max() > capacity:
         buffer = np.empty((n, int(counts.max())), np.int64)
-        _query(x, support, cells, order, start, table - 1, xs, hs, cs, buffer, counts)
+        _query(x, support, cells, order, start, table - 1, xs, hs, cs, buffer, counts, m, rho)
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     indices = np.empty(offsets[-1], np.int64)
     _compact(buffer, counts, offsets, indices)
-    return Neighbours(offsets, indices)
+    return Neighbours(offsets, indices, None if mass is None else rho)

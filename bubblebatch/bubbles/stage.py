@@ -1,7 +1,7 @@
 """The bubble stage of a substep.
 
 prepare (a pure function of the state and the time, so a resumed run takes the same substeps):
-    neighbours -> density -> clusters and bubble ids -> the force context (bubblebatch.bubbles.forces)
+    neighbours and density (one pass) -> clusters and bubble ids -> the force context (bubblebatch.bubbles.forces)
     -> every planned force term: pressure eq. (3) + cohesion, drag eqs. (7)-(8), buoyancy, vorticity
     confinement, target and curve control -> accelerations
 step(dt):
@@ -98,12 +98,11 @@ class BubbleStage:
         t0 = time.perf_counter()
         fc = self._frame
         support = SUPPORT_PER_RADIUS * p.radius
-        nbrs = neighbours.find_neighbours(p.x, support, self._nbr_capacity)
-        self._nbr_capacity = neighbours.capacity_for(nbrs)
-        t0 = fc.clock("neighbours", t0)
         mass = self.w["air_density"] * p.volume
-        rho = sph.density(p.x, mass, support, nbrs.offsets, nbrs.indices) if n else np.zeros(0)
-        t0 = fc.clock("density", t0)
+        nbrs = neighbours.find_neighbours(p.x, support, self._nbr_capacity, mass=mass)  # and the density
+        self._nbr_capacity = neighbours.capacity_for(nbrs)
+        rho = nbrs.density
+        t0 = fc.clock("neighbours", t0)
         comp, nc = clusters.connected_components(p.x, support, nbrs.offsets, nbrs.indices, clusters.LINK_FRACTION) \
             if n else (np.zeros(0, np.int64), 0)
         rel = clusters.relabel(comp, nc, p.bubble, state.next_bubble)
