@@ -71,10 +71,6 @@ class ForceTerm:
         """Numbers for this frame's ``stats.jsonl`` line (merged into the record)."""
         return {}
 
-    def timings(self) -> dict[str, float]:
-        """Wall seconds spent in the term's parts this frame, reset by the call."""
-        return {}
-
 
 class PressureCohesion(ForceTerm):
     """Eq. (3), f_ij = -V_i V_j (P_i + P_j)(grad W(x_ij, r_i) + grad W(x_ij, r_j))/2, P = k rho, plus the

@@ -267,5 +267,4 @@ class BubbleStage:
                "burst_particles": f.burst_particles, "wall": f.wall}
         for term in self.terms:
             out.update(term.frame_stats(state))
-            f.wall.update({f"{term.name}.{k}": v for k, v in term.timings().items()})
         return out

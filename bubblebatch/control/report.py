@@ -41,15 +41,16 @@ def air_delivered(cfg: dict, t_end: float) -> float:
     return total
 
 
-def target_lines(cfg: dict) -> tuple[list[str], list[str]]:
-    """(lines, warnings) describing every target of a validated shot; builds each target once."""
+def target_lines(cfg: dict, targets: list | None = None) -> tuple[list[str], list[str]]:
+    """(lines, warnings) describing every target of a validated shot: the ``targets`` a run has built
+    (control.targets.Target, in the shot's order), or each built here once."""
     from .targets import Target
 
     lines, warnings = [], []
     up = "xyz".index(cfg["domain"]["up_axis"])
     fill = cfg["water"]["fill_level"]
     for i, spec in enumerate(cfg["targets"]):
-        tg = Target(spec, cfg["shot"], i, cfg["shot"]["seed"])
+        tg = targets[i] if targets is not None else Target(spec, cfg["shot"], i, cfg["shot"]["seed"])
         s0 = tg.animation.at(tg.frame_at(tg.window.t_on)).scale
         volume = float(tg.mesh.volume) * s0 ** 3
         before = air_delivered(cfg, tg.window.t_on)

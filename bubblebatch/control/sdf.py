@@ -59,13 +59,6 @@ class ShapeField:
             _signed(pts, q, self.phi, self.origin, self.dx, phi, nrm)
         return phi, nrm
 
-    def closest(self, points: np.ndarray) -> np.ndarray:
-        """The nearest surface point (n, 3) of each local point."""
-        q = np.empty((len(points), 3))
-        if len(points):
-            closest_points(np.ascontiguousarray(points, np.float64), self.tris, self.tri, self.origin, self.dx, q)
-        return q
-
 
 @kernel(parallel="auto")
 def _signed(p, q, phi, origin, dx, out_phi, out_n):

@@ -80,6 +80,14 @@ class Simulation:
         self.stop = StopRequested()
         self.last_checkpoint: Path | None = None
 
+    def built_targets(self) -> list | None:
+        """The target shapes the bubble stage built (control.targets.Target, in the shot's order), if any."""
+        for s in self.stages:
+            for term in getattr(s, "terms", ()):
+                if term.name == "targets":
+                    return term.targets
+        return None
+
     # -- schedules -----------------------------------------------------------------------------------------
     def sync_state(self) -> None:
         """Stages that keep their own working arrays (the water solver) put them into the state."""

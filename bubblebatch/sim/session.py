@@ -19,12 +19,12 @@ def start_run(shot, *, overwrite: bool, progress: Progress | None = None) -> Run
     run_dir = Path(shot.cfg["output"]["dir"])
     rundir.prepare_run_dir(run_dir, overwrite)
     rundir.write_run_files(run_dir, shot)
+    sim = Simulation(shot, run_dir, initial_state(shot.cfg), progress=progress)
     if shot.cfg["targets"]:
         from ..control.report import target_lines
 
-        for w in target_lines(shot.cfg)[1]:
+        for w in target_lines(shot.cfg, sim.built_targets())[1]:
             log.warning("%s: %s", shot.path, w)
-    sim = Simulation(shot, run_dir, initial_state(shot.cfg), progress=progress)
     stats = rundir.StatsLog(run_dir / "stats.jsonl")
     sim.writer.write(sim.state)  # the initial state is frame_start
     return sim.run(shot.cfg["shot"]["frame_end"], stats)
