@@ -129,3 +129,12 @@ def test_bad_targets_exit_2_with_one_line_naming_file_and_key(tmp_path, target, 
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and str(path) in lines[0] and message in lines[0], r.output
     assert "Traceback" not in r.output
+
+
+def test_simulate_warns_of_a_target_its_emitters_cannot_fill(tmp_path):
+    box_mesh(tmp_path, extents=(0.012, 0.01, 0.012))
+    path = tmp_path / "gather.toml"
+    path.write_text(textwrap.dedent(SHOT).replace("rate = 150.0", "rate = 5.0").replace("frame_end = 8", "frame_end = 2"))
+    r = CliRunner().invoke(cli, ["simulate", str(path)], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    assert "targets[0]" in r.output and "it will not fill" in r.output, r.output
