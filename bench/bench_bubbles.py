@@ -19,7 +19,7 @@ import numpy as np
 
 from bubblebatch.bubbles import clusters, emit
 from bubblebatch.bubbles.neighbours import find_neighbours
-from bubblebatch.bubbles.stage import BubbleStage
+from bubblebatch.sim.plan import bubble_stage
 from bubblebatch.model.particles import AirParticles
 from bubblebatch.model.state import Clock, SimState
 from bubblebatch.model.water_field import StillWater
@@ -59,7 +59,7 @@ def plume_state(n_target: int, cfg: dict) -> SimState:
 def step_timing(n_target: int, repeats: int = 7) -> dict:
     cfg = parse_shot_text(TANK, Path("/tmp/bench.toml")).cfg
     state = plume_state(n_target, cfg)
-    stage = BubbleStage(cfg, StillWater(1, 0.59, []))
+    stage = bubble_stage(cfg, StillWater(1, 0.59, []))
     p = state.particles
     find_neighbours(p.x, 4 * p.radius)  # warm (compile or cache load)
     nb_times = []
@@ -92,7 +92,7 @@ def rise(d_mm: float, overrides=(), seconds: float = 0.5) -> dict:
     state = SimState(Clock(0, 0.0), AirParticles({"x": x, "v": v, "radius": r, "volume": vol, "pid": np.arange(n),
                                                   "bubble": np.zeros(n, np.int64), "birth": np.zeros(n)}),
                      next_pid=n, next_bubble=1)
-    stage = BubbleStage(cfg, StillWater(1, 0.59, []))
+    stage = bubble_stage(cfg, StillWater(1, 0.59, []))
     t, steps, t0 = 0.0, 0, time.perf_counter()
     aspects, speeds = [], []
     while t < seconds - 1e-12:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from bubblebatch.bubbles import emit
-from bubblebatch.bubbles.stage import BubbleStage
+from bubblebatch.sim.plan import bubble_stage
 from bubblebatch.model.particles import AirParticles
 from bubblebatch.model.state import Clock, SimState
 from bubblebatch.model.water_field import StillWater
@@ -86,7 +86,7 @@ def control_cost(n_target: int = 14_000, repeats: int = 7) -> dict:
         cfg = parse_shot_text(TANK.format(mesh=mesh), Path(tmp) / "bench.toml").cfg
         centre = np.array([0.0, 0.1, 0.0])
         state = gathered_state(cfg, n_target, (centre - ext / 2, centre + ext / 2))
-        stage = BubbleStage(cfg, StillWater(1, 0.29, []))
+        stage = bubble_stage(cfg, StillWater(1, 0.29, []))
         steps, shares, phases = [], [], []
         for k in range(repeats + 1):
             stage._frame.wall.clear()

@@ -12,7 +12,7 @@ import pytest
 
 from bubblebatch.bubbles import clusters
 from bubblebatch.bubbles.neighbours import find_neighbours
-from bubblebatch.bubbles.stage import BubbleStage
+from bubblebatch.sim.plan import bubble_stage
 from bubblebatch.model.water_field import StillWater
 from bubblebatch.shot.load import parse_shot_text
 
@@ -31,7 +31,7 @@ REFERENCE = Path(__file__).parent / "data" / "bubble_rise.csv"  # Fan & Tsuchiya
 
 def bubbles_at(centres, diameters_mm, overrides=()):
     cfg = parse_shot_text(TANK, Path("/tmp/t.toml"), list(overrides)).cfg
-    return packed_bubbles(cfg, centres, diameters_mm), BubbleStage(cfg, StillWater(1, 0.39, []))
+    return packed_bubbles(cfg, centres, diameters_mm), bubble_stage(cfg, StillWater(1, 0.39, []))
 
 
 def shape(state):

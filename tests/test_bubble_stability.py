@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bubblebatch.bubbles.emit import new_emitter_states
-from bubblebatch.bubbles.stage import BubbleStage
+from bubblebatch.sim.plan import bubble_stage
 from bubblebatch.model.state import Clock, SimState
 from bubblebatch.model.water_field import StillWater
 from bubblebatch.shot.load import parse_shot_text
@@ -33,7 +33,7 @@ def run(overrides, seconds, seed=0):
     shot = parse_shot_text(SHOT, Path("/tmp/stab.toml"), overrides)
     cfg = shot.cfg
     state = SimState(Clock(0, 0.0), emitters=new_emitter_states(seed, 1))
-    stage = BubbleStage(cfg, StillWater(1, 0.05, []))
+    stage = bubble_stage(cfg, StillWater(1, 0.05, []))
     t, steps, v_max = 0.0, 0, 0.0
     while t < seconds:
         stage.prepare(state)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from bubblebatch.bubbles.stage import BubbleStage
+from bubblebatch.sim.plan import bubble_stage
 from bubblebatch.model.colliders import Colliders
 from bubblebatch.model.particles import AirParticles
 from bubblebatch.model.state import Clock, SimState
@@ -54,7 +54,7 @@ def test_a_bubble_under_a_tilted_plate_slides_up_the_slope_and_never_enters_it(t
     if not with_collider:
         text = text.replace("colliders =", "# colliders =")
     cfg = parse_shot_text(text, tmp_path / "t.toml", []).cfg
-    stage = BubbleStage(cfg, StillWater(1, 0.31, []))
+    stage = bubble_stage(cfg, StillWater(1, 0.31, []))
     state = packed_bubbles(cfg, [(0.0, 0.09, 0.0)], [6.0])
     plate = Colliders.from_shot(parse_shot_text(tank(tmp_path), tmp_path / "t.toml", []).cfg)
     deepest, track = np.inf, []

@@ -26,7 +26,8 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("shot files: schema, loading, validation", {"shot"}),
     ("files: atomic writes, caches, checkpoints, run folders", {"io"}),
     ("fan-out: tasks on a Dask cluster", {"fanout"}),
-    ("physics: bubbles, their control, water", {"bubbles", "control", "water"}),
+    ("physics: bubbles and water", {"bubbles", "water"}),
+    ("control: target shapes and curves, force terms on the bubbles", {"control"}),
     ("exports: level sets, VDB, USD, PLY and their orchestration", {"export"}),
     ("the simulation: plan, run loop, sessions", {"sim"}),
     ("wedges: parameter sweeps of runs", {"wedge"}),
@@ -36,10 +37,7 @@ LAYERS: list[tuple[str, set[str]]] = [
 LAYER_OF = {part: i for i, (_, parts) in enumerate(LAYERS) for part in parts}
 
 # Imports that close a loop inside one layer, each with what would open it; none may be added lightly.
-KNOWN_LOOPS = {
-    ("bubbles/terms.py", "control"): "the force-term registry builds control's terms, which are built on "
-                                     "bubbles.forces; it opens when the registry moves above both",
-}
+KNOWN_LOOPS: dict[tuple[str, str], str] = {}
 
 
 def parts_of_package() -> dict[str, list[Path]]:

@@ -28,7 +28,6 @@ from ..model.water_field import WaterField
 from . import clusters, emit, neighbours, sph
 from .forces import DragReaction, ForceContext, ForceTerm
 from .kernels import SUPPORT_PER_RADIUS
-from .terms import build_terms
 
 
 @dataclass
@@ -60,8 +59,9 @@ class _FrameCounters:
 class BubbleStage:
     name = "bubbles"
 
-    def __init__(self, cfg: dict, water: WaterField, subcycle: bool = False, colliders: Colliders | None = None,
-                 terms: list[str] | None = None):
+    def __init__(self, cfg: dict, water: WaterField, terms: list[ForceTerm], subcycle: bool = False,
+                 colliders: Colliders | None = None):
+        """``terms``: the force terms, in summation order (bubblebatch.sim.terms builds a shot's)."""
         self.cfg = cfg
         self.b = cfg["bubbles"]
         self.w = cfg["water"]
@@ -72,11 +72,7 @@ class BubbleStage:
         self.lo = np.asarray(cfg["domain"]["min"], float)
         self.hi = np.asarray(cfg["domain"]["max"], float)
         self.emitters = [emit.Emitter.from_spec(e) for e in cfg["emitters"]]
-        if terms is None:  # the stage plan's choice, unless a caller builds the stage on its own
-            from .terms import term_plan
-
-            terms = [name for name, runs, _ in term_plan(cfg) if runs]
-        self.terms: list[ForceTerm] = build_terms(cfg, terms)
+        self.terms = list(terms)
         if colliders is None:  # built here unless the stage plan built them once for every stage
             colliders = Colliders.from_shot(cfg)
         self.contact = None

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..bubbles.terms import term_plan
+from .terms import build_terms, term_plan
 from ..model.colliders import Colliders
 from ..model.water_field import StillWater, WaterField
 
@@ -17,7 +17,7 @@ class PlanEntry:
     stage: str
     runs: bool
     why: str
-    kind: str = "stage"  # "stage", or "term": a force term of the bubble stage (bubblebatch.bubbles.terms)
+    kind: str = "stage"  # "stage", or "term": a force term of the bubble stage (bubblebatch.sim.terms)
 
 
 def stage_plan(cfg: dict) -> list[PlanEntry]:
@@ -57,6 +57,14 @@ def planned_terms(plan: list[PlanEntry]) -> list[str]:
     return [e.stage for e in plan if e.kind == "term" and e.runs]
 
 
+def bubble_stage(cfg: dict, water: WaterField, **kw):
+    """A bubble stage on its own (tests, benches) with the force terms the shot's plan runs."""
+    from ..bubbles.stage import BubbleStage
+
+    names = [name for name, runs, _ in term_plan(cfg) if runs]
+    return BubbleStage(cfg, water, build_terms(cfg, names), **kw)
+
+
 def water_field(cfg: dict, colliders: Colliders | None = None) -> WaterField:
     return StillWater.from_shot(cfg, colliders)
 
@@ -75,7 +83,8 @@ def build_stages(cfg: dict, plan: list[PlanEntry], state) -> list:
     if "bubbles" in runs:
         from ..bubbles.stage import BubbleStage
 
-        bubbles = BubbleStage(cfg, water, subcycle="water" in runs, colliders=colliders, terms=planned_terms(plan))
+        bubbles = BubbleStage(cfg, water, build_terms(cfg, planned_terms(plan)), subcycle="water" in runs,
+                              colliders=colliders)
         stages.append(bubbles)
         if "water" in runs and cfg["bubbles"]["two_way"]:
             water.coupling_source = bubbles

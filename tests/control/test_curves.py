@@ -52,13 +52,13 @@ def helix(radius=0.015, pitch=0.03, turns=2, y0=0.02, per_turn=8):
 
 
 def stage_for(shot, centres, diameters_mm):
-    from bubblebatch.bubbles.stage import BubbleStage
+    from bubblebatch.sim.plan import bubble_stage
     from bubblebatch.model.water_field import StillWater
     from tests.conftest import packed_bubbles
 
     cfg = shot.cfg
     state = packed_bubbles(cfg, centres, diameters_mm)
-    stage = BubbleStage(cfg, StillWater(1, cfg["water"]["fill_level"], []))
+    stage = bubble_stage(cfg, StillWater(1, cfg["water"]["fill_level"], []))
     term = next((t for t in stage.terms if t.name == "curves"), None)
     return state, stage, term
 

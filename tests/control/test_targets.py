@@ -178,7 +178,7 @@ GATHER_BOX = (0.016, 0.0112, 0.0112)
 
 
 def gather(tmp_path, seconds, weighted=True, target_extra="", n_side=4, position="[0.04, 0.06, 0.04]"):
-    from bubblebatch.bubbles.stage import BubbleStage
+    from bubblebatch.sim.plan import bubble_stage
     from bubblebatch.model.water_field import StillWater
     from tests.conftest import advance
 
@@ -191,7 +191,7 @@ def gather(tmp_path, seconds, weighted=True, target_extra="", n_side=4, position
         """)
     cfg = shot.cfg
     state = cloud_state(cfg, [0.04, 0.038, 0.04], n_side=n_side)
-    stage = BubbleStage(cfg, StillWater(1, cfg["water"]["fill_level"], []))
+    stage = bubble_stage(cfg, StillWater(1, cfg["water"]["fill_level"], []))
     control = next(t for t in stage.terms if t.name == "targets")
     for tg in control.targets:
         tg.density_weighted = weighted
@@ -227,12 +227,12 @@ def test_density_weighting_fills_the_box_more_evenly(gathered):
 def test_after_release_the_control_is_zero_and_the_cloud_rises(gathered):
     import copy
 
-    from bubblebatch.bubbles.stage import BubbleStage
+    from bubblebatch.sim.plan import bubble_stage
     from tests.conftest import advance
 
     held_state, held_stage, _ = gathered[True]
     state = copy.deepcopy(held_state)
-    stage = BubbleStage(held_stage.cfg, held_stage.water)
+    stage = bubble_stage(held_stage.cfg, held_stage.water)
     control = next(t for t in stage.terms if t.name == "targets")
     vol = state.particles.volume
     held = np.average(state.particles.v[:, 1], weights=vol)

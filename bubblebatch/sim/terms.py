@@ -2,12 +2,13 @@
 
 The stage plan asks :func:`term_plan` which terms run; :func:`build_terms` imports and builds only
 those, so a term a shot does not use is neither imported nor compiled. The order here is the order in
-which the forces are summed.
+which the forces are summed. The registry sits above both the bubbles and their control, whose terms it
+builds and hands to the bubble stage.
 """
 
 from __future__ import annotations
 
-from .forces import ForceTerm
+from ..bubbles.forces import ForceTerm
 
 TERM_ORDER = ("pressure", "drag", "buoyancy", "vorticity", "targets", "curves")
 
@@ -42,13 +43,13 @@ def build_terms(cfg: dict, names: list[str]) -> list[ForceTerm]:
         if name not in names:
             continue
         if name == "pressure":
-            from .forces import PressureCohesion as cls
+            from ..bubbles.forces import PressureCohesion as cls
         elif name == "drag":
-            from .forces import Drag as cls
+            from ..bubbles.forces import Drag as cls
         elif name == "buoyancy":
-            from .forces import Buoyancy as cls
+            from ..bubbles.forces import Buoyancy as cls
         elif name == "vorticity":
-            from .forces import VorticityConfinement as cls
+            from ..bubbles.forces import VorticityConfinement as cls
         elif name == "targets":
             from ..control.targets import TargetControl as cls
         else:
