@@ -71,23 +71,37 @@ def bin_points(points, origin, cell, dims):
     return start, order
 
 
+@kernel(inline=True)
+def _cell_of(points, s, origin, ds, dims):
+    """Lattice cell (i, j, k) of point s and its fractions (fu, fv, fw) along the cell; ok is False when
+    the cell's far corner lies outside the lattice."""
+    u = (points[s, 0] - origin[0]) / ds
+    v = (points[s, 1] - origin[1]) / ds
+    w = (points[s, 2] - origin[2]) / ds
+    i = int(math.floor(u))
+    j = int(math.floor(v))
+    k = int(math.floor(w))
+    ok = not (i < 0 or j < 0 or k < 0 or i + 1 >= dims[0] or j + 1 >= dims[1] or k + 1 >= dims[2])
+    return i, j, k, u - i, v - j, w - k, ok
+
+
+@kernel(inline=True)
+def _corner(c, fu, fv, fw):
+    """Offsets (0 or 1 per axis) of corner c (0..7) of a cell and its trilinear weight."""
+    di, dj, dk = c & 1, (c >> 1) & 1, (c >> 2) & 1
+    return di, dj, dk, (fu if di else 1.0 - fu) * (fv if dj else 1.0 - fv) * (fw if dk else 1.0 - fw)
+
+
 @kernel
 def splat_fraction(points, volume, origin, ds, dims, node_volume, frac, touched):
     """Serial trilinear splat of rest volumes onto the nodes, as volume fractions (sum V w / node_volume);
     ``touched`` marks the nodes whose cells hold a particle (where f_a is needed)."""
     for s in range(points.shape[0]):
-        u = (points[s, 0] - origin[0]) / ds
-        v = (points[s, 1] - origin[1]) / ds
-        w = (points[s, 2] - origin[2]) / ds
-        i = int(math.floor(u))
-        j = int(math.floor(v))
-        k = int(math.floor(w))
-        if i < 0 or j < 0 or k < 0 or i + 1 >= dims[0] or j + 1 >= dims[1] or k + 1 >= dims[2]:
+        i, j, k, fu, fv, fw, ok = _cell_of(points, s, origin, ds, dims)
+        if not ok:
             continue
-        fu, fv, fw = u - i, v - j, w - k
         for c in range(8):
-            di, dj, dk = c & 1, (c >> 1) & 1, (c >> 2) & 1
-            wt = (fu if di else 1.0 - fu) * (fv if dj else 1.0 - fv) * (fw if dk else 1.0 - fw)
+            di, dj, dk, wt = _corner(c, fu, fv, fw)
             frac[i + di, j + dj, k + dk] += volume[s] * wt / node_volume
             touched[i + di, j + dj, k + dk] = True
 
@@ -97,20 +111,13 @@ def sample_nodes(points, grid, origin, ds, out):
     """Trilinear read of a node grid (nx, ny, nz, d) at points; 0 outside the lattice."""
     dims = grid.shape
     for s in prange(points.shape[0]):
-        u = (points[s, 0] - origin[0]) / ds
-        v = (points[s, 1] - origin[1]) / ds
-        w = (points[s, 2] - origin[2]) / ds
-        i = int(math.floor(u))
-        j = int(math.floor(v))
-        k = int(math.floor(w))
+        i, j, k, fu, fv, fw, ok = _cell_of(points, s, origin, ds, dims)
         for d in range(dims[3]):
             out[s, d] = 0.0
-        if i < 0 or j < 0 or k < 0 or i + 1 >= dims[0] or j + 1 >= dims[1] or k + 1 >= dims[2]:
+        if not ok:
             continue
-        fu, fv, fw = u - i, v - j, w - k
         for c in range(8):
-            di, dj, dk = c & 1, (c >> 1) & 1, (c >> 2) & 1
-            wt = (fu if di else 1.0 - fu) * (fv if dj else 1.0 - fv) * (fw if dk else 1.0 - fw)
+            di, dj, dk, wt = _corner(c, fu, fv, fw)
             for d in range(dims[3]):
                 out[s, d] += wt * grid[i + di, j + dj, k + dk, d]
 
