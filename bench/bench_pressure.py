@@ -9,10 +9,11 @@ back to back, so the ratio is measured under the same load). Both solvers keep t
 ``Scratch`` from solve to solve, as the water solver does from substep to substep. Goals: ≤ 15 iterations and ≥ 8× faster
 than Jacobi-PCG at 128³; iterations at 256³ ≤ 1.3× those at 64³.
 
-``--baseline FILE`` (another version of bubblebatch/water/pressure.py, e.g. a copy of the committed one)
-also times that module on the same tank, each repetition back to back with this one: the median ratios
-(this / baseline) of the solve and of the whole projection (assemble, right-hand side, solve, velocity
-update), and whether both give the same bits.
+``--baseline FILE`` (a module with the ``project`` of another version of the pressure solve, e.g. a
+copy of the committed bubblebatch/water/pressure.py whose imports name the committed poisson, multigrid
+and pcg modules) also times that module on the same tank, each repetition back to back with this one:
+the median ratios (this / baseline) of the solve and of the whole projection (assemble, right-hand
+side, solve, velocity update), and whether both give the same bits.
 
 ``python -m bench.bench_pressure [--res 64 128 256] [--reps 5] [--baseline FILE]``; figures also to
 bench/out/pressure.json.

@@ -20,7 +20,7 @@ from numba import prange
 from bubblebatch.jit import kernel
 
 # Zero-kept names that stages which never run at once share: BFECC's q^ and q~ (advect.py), the
-# pressure solve's r and z (pressure.py). Each call puts its zeros back before it returns, so the next
+# pressure solve's r and z (pcg.py). Each call puts its zeros back before it returns, so the next
 # user finds the view zero; sharing keeps two grid-sized buffers fewer between substeps.
 SHARED_ZEROS = ("zeros_0", "zeros_1")
 

@@ -9,6 +9,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from bubblebatch.jit import set_threads
+from bubblebatch.water import multigrid as MG
 from bubblebatch.water import pressure as P
 from bubblebatch.water.grid import divergence
 
@@ -153,10 +154,10 @@ def test_restriction_is_half_the_transpose_of_trilinear_prolongation():
     want_p = np.einsum("ia,jb,kc,abc->ijk", Px, Py, Pz, xc) * fine_w
     want_r = 0.5 * np.einsum("ia,jb,kc,ijk->abc", Px, Py, Pz, r) * coarse_w
     xf = system.zeros()
-    P._prolong_add(f.rows, f.diag, np.pad(xc, ((1, 2),) * 3), xf)
+    MG._prolong_add(f.rows, f.diag, np.pad(xc, ((1, 2),) * 3), xf)
     np.testing.assert_allclose(xf[1:-2, 1:-2, 1:-2], want_p, rtol=0, atol=1e-14)
     bc = np.zeros(c.label.shape)
-    P._restrict(c.rows, c.diag, np.pad(r, ((1, 2),) * 3), bc)
+    MG._restrict(c.rows, c.diag, np.pad(r, ((1, 2),) * 3), bc)
     np.testing.assert_allclose(bc[1:-2, 1:-2, 1:-2], want_r, rtol=0, atol=1e-14)
 
 
@@ -174,14 +175,14 @@ def test_red_black_sweep_matches_a_numpy_gauss_seidel():
         m = wet & ((ii + jj + kk) % 2 == color)
         nb = sum(np.roll(want, s, axis=a) for a in range(3) for s in (-1, 1))
         want[m] = (b[m] + nb[m]) / f.diag[m]
-        P._rbgs(f.rows, f.diag, x, b, color, P.NO_SUM)
+        MG._rbgs(f.rows, f.diag, x, b, color, MG.NO_SUM)
     np.testing.assert_allclose(x, want, rtol=1e-14, atol=1e-14)
 
 
 def test_vcycle_is_a_symmetric_positive_definite_preconditioner():
     phi, dx = wavy_tank(16)
     system = P.assemble(phi, dx)
-    vc = P.VCycle(system)
+    vc = MG.VCycle(system)
     rng = np.random.default_rng(4)
     wet = system.fine.diag > 0
     r1, r2 = (np.where(wet, rng.standard_normal(wet.shape), 0.0) for _ in range(2))
@@ -325,9 +326,9 @@ def test_serial_and_threaded_builds_give_the_same_bits():
         xs.append(P.solve(system, b)[0])
     assert np.array_equal(xs[0], xs[1])
     # each build caches under its own name: Numba's disk cache does not key on the compile options
-    assert P._rbgs.serial.py_func.__qualname__ != P._rbgs.parallel.py_func.__qualname__
-    assert P._rbgs.serial.targetoptions.get("parallel") is not True
-    assert P._rbgs.parallel.targetoptions.get("parallel") is True
+    assert MG._rbgs.serial.py_func.__qualname__ != MG._rbgs.parallel.py_func.__qualname__
+    assert MG._rbgs.serial.targetoptions.get("parallel") is not True
+    assert MG._rbgs.parallel.targetoptions.get("parallel") is True
 
 
 def test_a_first_guess_keeps_the_stopping_test_and_saves_iterations():
