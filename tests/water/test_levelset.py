@@ -7,11 +7,6 @@ import pytest
 import trimesh
 
 from bubblebatch.water.levelset import (
-    KEEP_CURV,
-    KEEP_CURV_MAX,
-    _carry_rows,
-    _interface_points,
-    _patch_distance,
     box_sdf,
     cell_centres,
     initial_phi,
@@ -21,6 +16,7 @@ from bubblebatch.water.levelset import (
     water_volume,
 )
 from bubblebatch.water.grid import dilate_cells, mask_rows
+from bubblebatch.water.redistancing import KEEP_CURV, KEEP_CURV_MAX, _carry_rows, _interface_points, _patch_distance
 from bubblebatch.water.sampling import sample_cell
 
 N = 40
@@ -271,7 +267,7 @@ def reference_carry(free, d0, cp0, n0, moved0):
 
 
 def test_closest_point_pass_matches_a_cell_by_cell_reference():
-    """levelset._carry_rows (one offset at a time along each row, vectorised) takes, bit for bit, the
+    """redistancing._carry_rows (one offset at a time along each row, vectorised) takes, bit for bit, the
     patch a cell-by-cell pass over the 27 neighbours takes, ties and unreached cells included."""
     rng = np.random.default_rng(7)
     shape = (7, 6, 9)
