@@ -52,9 +52,10 @@ from numba import prange
 from bubblebatch.bubbles.neighbours import find_neighbours
 from bubblebatch.export.anisotropy import ISO, AnisotropicKernels, Kernels, anisotropic_kernels
 from bubblebatch.export.anisotropy import KERNEL_SCALE as ANISOTROPIC_KERNEL_SCALE
+from bubblebatch.geometry.eikonal import godunov_update
+from bubblebatch.geometry.shapes import TILE
 from bubblebatch.jit import kernel
 
-TILE = 8                  # voxels per tile edge, = an OpenVDB leaf node
 _KEY_BITS = 21            # tile coordinates are packed into one int64 key, 21 bits each
 _KEY_OFF = 1 << (_KEY_BITS - 1)
 KERNEL_SCALE = 3.5        # default kernel radius R_i / r_i (see the module docstring)
@@ -520,7 +521,7 @@ def _interface_distance(phi, nbr, dx, bg, dist, fixed):
 
 @kernel(parallel=True)
 def _eikonal_sweep(src, fixed, nbr, active, dx, bg, dst, changed):
-    """One Jacobi sweep of Godunov's upwind update for |grad d| = 1 (Zhao 2005; Bridson 2015 §4.3).
+    """One Jacobi sweep of Godunov's upwind update for |grad d| = 1 (``geometry.eikonal``).
 
     Only ``active`` tiles are computed; the others must already hold the same values in ``src`` and
     ``dst`` (true for a tile that changed neither itself nor beside a changed tile in the last sweep).
@@ -539,21 +540,8 @@ def _eikonal_sweep(src, fixed, nbr, active, dx, bg, dst, changed):
                     if fixed[t, a - 1, b - 1, c - 1]:
                         dst[t, a - 1, b - 1, c - 1] = old
                         continue
-                    u0 = min(h[a - 1, b, c], h[a + 1, b, c])
-                    u1 = min(h[a, b - 1, c], h[a, b + 1, c])
-                    u2 = min(h[a, b, c - 1], h[a, b, c + 1])
-                    # sort so that s0 <= s1 <= s2
-                    s0 = min(u0, min(u1, u2))
-                    s2 = max(u0, max(u1, u2))
-                    s1 = max(min(u0, u1), min(max(u0, u1), u2))
-                    u = s0 + dx
-                    if u > s1:
-                        e = s0 - s1
-                        u = 0.5 * (s0 + s1 + np.sqrt(max(0.0, 2.0 * dx * dx - e * e)))
-                        if u > s2:
-                            s = s0 + s1 + s2
-                            disc = s * s - 3.0 * (s0 * s0 + s1 * s1 + s2 * s2 - dx * dx)
-                            u = (s + np.sqrt(max(0.0, disc))) / 3.0
+                    u = godunov_update(min(h[a - 1, b, c], h[a + 1, b, c]), min(h[a, b - 1, c], h[a, b + 1, c]),
+                                       min(h[a, b, c - 1], h[a, b, c + 1]), dx)
                     dst[t, a - 1, b - 1, c - 1] = min(old, min(u, bg))
                     if dst[t, a - 1, b - 1, c - 1] != old:
                         n += 1

@@ -23,6 +23,9 @@ except ImportError:  # pragma: no cover - depends on the machine
     _vdb = None
 
 MESH_BACKENDS = ("auto", "openvdb", "numba")
+# Cells along each edge of the tiles that sparse grids are cut into: the water's active tiles
+# (``water.grid``) and the tiles of the exported level sets (``export.levelset``), one OpenVDB leaf node.
+TILE = 8
 
 
 def grid_shape(domain_min, domain_max, dx: float) -> tuple[int, int, int]:

@@ -22,9 +22,7 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
-from ..geometry.shapes import grid_shape  # noqa: F401 (the domain grid's cell counts, used with the MAC grid)
-
-TILE = 8
+from ..geometry.shapes import TILE, grid_shape  # noqa: F401 (grid_shape re-exported: the domain's cell counts)
 
 
 def tile_shape(cell_shape) -> tuple[int, int, int]:

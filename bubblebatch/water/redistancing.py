@@ -39,6 +39,7 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
+from ..geometry.eikonal import godunov_update
 from .grid import crossing_box, dilate_cells, mask_rows
 from .scratch import check_out
 
@@ -290,24 +291,6 @@ def _carry_rows(rows, free, d0, cp0, n0, moved0, d1, cp1, n1, moved1):
             moved1[i, j, k] = s != 13
 
 
-@kernel(inline=True)
-def _godunov(a, b, c):
-    """Upwind solution of |∇d| = 1 (unit cells) given the smaller neighbour on each axis (Zhao 2005)."""
-    if a > b:
-        a, b = b, a
-    if b > c:
-        b, c = c, b
-    if a > b:
-        a, b = b, a
-    x = a + 1.0
-    if x > b:
-        x = 0.5 * (a + b + math.sqrt(2.0 - (a - b) * (a - b)))
-        if x > c:
-            s = a + b + c
-            x = (s + math.sqrt(s * s - 3.0 * (a * a + b * b + c * c - 1.0))) / 3.0
-    return x
-
-
 @kernel
 def _sweep(d, fixed, cap):
     """One round of the 8 Gauss-Seidel sweep orders of the fast sweeping method (Zhao 2005) on the
@@ -333,7 +316,7 @@ def _sweep(d, fixed, cap):
                     old = d[i, j, k]
                     if m >= cap or m + 0.57 >= old:
                         continue  # the update is at least min + 1/√3: it cannot lower d
-                    x = _godunov(a, b, c)
+                    x = godunov_update(a, b, c, 1.0)  # in cells
                     if x < old:
                         change = max(change, min(old, cap) - x)
                         d[i, j, k] = x
