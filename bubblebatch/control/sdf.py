@@ -3,9 +3,9 @@ own coordinates.
 
 A grid covers the mesh's bounds plus a margin. Its cells keep the sign of φ (the mesh's level set,
 ``geometry.shapes.mesh_sdf`` with its Numba backend: a brute-force band, exact, and signed by parity
-rays; OpenVDB's mesh-to-level-set was measured slower on target-sized meshes and up to 0.45 cells off
-at edges; clipped to its band) and the index of the triangle nearest their centres (``geometry.closest``). At a
-point p, q is the nearest of the exact closest points on the triangles of the 2 x 2 x 2 cells around
+rays; OpenVDB's mesh-to-level-set is slower on target-sized meshes and less exact at edges; clipped
+to its band) and the index of the triangle nearest their centres (``geometry.closest``). At a point p,
+q is the nearest of the exact closest points on the triangles of the 2 x 2 x 2 cells around
 p; then |φ(p)| = |p - q|, its sign is that of the trilinear φ, and the unit gradient is
 n = sign (p - q)/|p - q|. So the pull -n points at the nearest surface point itself, also across
 medial surfaces (where a gradient on a grid would blend two directions). Beyond the grid, the border

@@ -7,9 +7,8 @@ The surface is Zhu & Bridson's (2005, "Animating sand as a fluid", §3.3) partic
 
 negative inside the air. The kernel radius R_i defaults to 3.5 r_i, that is 1.75 particle spacings for
 r_i half the packing spacing (``bubblebatch.model.particles``), a little under Zhu & Bridson's two, so
-that a packed ball encloses the particles' own volume N (2r)^3 to 1 % (4 r_i, the bubbles' SPH support,
-loses 5-7 %; 3 r_i gains 3-4 % with a rougher surface). An isolated particle gives the exact sphere of
-radius r_i.
+that a packed ball encloses the particles' own volume N (2r)^3 to 1 %. An isolated particle gives the
+exact sphere of radius r_i.
 
 phi is only a distance close to its zero set: deep inside it levels off at about -r_bar, and where no
 particle is within reach it is undefined. So the zero set is kept and the band around it is redistanced
@@ -34,9 +33,8 @@ first-order distance near the surface (the cube root undoes the kernel's cube, w
 of (1/2 - f) / |grad f| on a lone particle's sphere), and the rest (tiles, redistancing, union of
 bubbles) is the same. Each particle claims the box of its kernel's support plus the band.
 
-Zhu & Bridson stays the default: on bubbles as coarse as this simulation's (4-8 particles through) it
-is the closer and smoother surface, it already shows a flattened bubble flattened, and it builds in
-about half the time (``bench/bench_export.py``).
+Zhu & Bridson stays the default: on bubbles as coarse as this simulation's (a few particles through)
+it is the closer and smoother surface, and it builds faster (``bench/bench_export.py``).
 
 Kernels are deterministic: each tile is owned by one thread, which adds its particles' contributions in
 particle order; the Eikonal sweeps read only the previous sweep's values.

@@ -12,11 +12,10 @@ import numpy as np
 from .schema import REQUIRED, SECTION_BY_NAME, SECTIONS, Key, Section
 
 # Estimated peak bytes per water-grid cell once the water solver runs: the state (velocities, φ,
-# pressures, marker particles), the scratch it keeps and a substep's temporaries. Measured as
-# bench_water_step's memory figure (the peak over a reseeding cycle): 163 B/cell in a full 128³ tank
-# and 180 in a half-full one (on its reseed substep). The surface's share falls with resolution, so
-# smaller grids, where the guard does not bind, need more per cell (192 at 96³, 218 at 64³, half full).
-# 5 % above that peak, for what the figure does not see (allocator slack, the bubbles, export buffers);
+# pressures, marker particles), the scratch it keeps and a substep's temporaries: bench_water_step's
+# memory figure (the peak over a reseeding cycle) of a half-full 128³ tank, with a margin for what the
+# figure does not see (allocator slack, the bubbles, export buffers). The surface's share falls with
+# resolution, so smaller grids, where the guard does not bind, need more per cell;
 # tests/water/test_solver.py checks the 128³ peak against it.
 BYTES_PER_CELL = 190
 

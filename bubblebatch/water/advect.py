@@ -136,8 +136,7 @@ def _compensate_row(q, q_hat, u, v, w, kind, dt_dx, i, j, k0, k1, q_tilde):
 
 
 # One compiled row function per pass and sample grid, each a serial kernel of its own: the prange
-# drivers below then stay small, which is what Numba's parallel compilation is slow on (a driver with the
-# four rows inlined took over 40 s to compile).
+# drivers below then stay small, since Numba's parallel compilation is slow on large drivers.
 
 
 @kernel
@@ -418,8 +417,7 @@ def pass_rows(shape, tile_masks, phi, kind: int, sel: int, limits, reach_cells: 
     With ``reach_cells`` r >= 0 the rows of each pass p >= 1 are cut to the samples within r of pass
     p - 1 along every axis (``_within_reach``): those that pass p - 1's traces and stencils can read,
     when none reaches further than r. This matters where φ is capped (redistanced in a narrow band):
-    once a pass's limit is past the cap, every capped cell of its tiles passes the band's test. In a
-    25 %-full 128³ tank at rest, BFECC's last pass then held 0.44 of the faces, and 0.30 once cut."""
+    once a pass's limit is past the cap, every capped cell of its tiles passes the band's test."""
     shape = np.array(shape, np.int64)
     masks = np.ascontiguousarray(tile_masks, np.bool_)
     nt = np.array(masks.shape[1:], np.int64)
@@ -555,7 +553,7 @@ def _check_scheme(scheme: str) -> str:
 @kernel(parallel=True)
 def _stack_layer(a, extra, axis, out):
     """out = a with the one-layer array ``extra`` appended along ``axis`` (np.concatenate, threaded).
-    Element loops rather than slice copies: Numba compiles them several times faster."""
+    Element loops rather than slice copies, which Numba compiles more slowly."""
     n0, n1, n2 = a.shape
     for i in prange(out.shape[0]):
         for j in range(out.shape[1]):
@@ -634,7 +632,7 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
     departure points above the top cells read one layer of air (levelset.open_top_ghost) instead of the
     top cells themselves. Sampling clamps to the outermost samples, which is right at a wall but turns
     an open top into an inflow: water falling away from the top traces back above the box, reads its
-    own value and stays water (on shots/dam_break.toml, 41 % of the initial water came in that way).
+    own value and stays water.
     Where no trace can come near the top (``_reaches_top``: no tile within three of it) the air is
     not added, which saves copying the four fields a layer taller.
 
@@ -645,8 +643,7 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
     ``out``: the array to write the result into instead of a new one (a C-contiguous float64 array
     of q's shape, sharing no memory with q, the velocity or the band; its contents do not matter). A
     caller that replaces its field every substep can hand back the one it replaced before, whose
-    pages are mapped already: a new grid-sized array costs its page faults (the first copy into a new
-    17 MB face component of a 128³ grid took 3.7 ms here, into one already mapped 1.4 ms).
+    pages are mapped already: a new grid-sized array costs its page faults.
     """
     _check_scheme(scheme)
     u, v, w, cells = _check_mac(u, v, w)
@@ -668,7 +665,7 @@ def advect_scalar(q, u, v, w, origin, dx: float, dt: float, scheme: str = "sl", 
         result = out
     if scratch is not None:
         # the grown copies serve this call alone: kept, they would add 41 B/cell to a substep's peak
-        # (the projection's) and save 0.012 s of page faults a substep in a 25 %-full 128³ tank
+        # (the projection's) for a few page faults saved
         scratch.release(AIR_SCRATCH)
     return result
 

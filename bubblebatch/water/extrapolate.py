@@ -15,15 +15,12 @@ The averaged extension is not divergence-free: above a surface it continues the 
 but not their normal derivative, so an air cell next to the water has a divergence of about
 -∂u_n/∂n of the water below it. φ is advected by the trilinear interpolant of the faces, which mixes
 those air faces into the water cells' interpolant, and the water then compresses or expands as it
-moves: measured on the 16³ slosh of tests/water/test_solver.py, dt ∫_{φ<0} ∇·u over 400 substeps was
--6.7 % of the water, and the volume fell 17 % in 1000 substeps with PLS and BFECC. With ``band`` > 0
-the extension is then projected in a thin band of air (``DIV_FREE_BAND`` cells, Chebyshev, around the water): a
-Poisson problem in the band cells with the faces touching water, the walls and the solids fixed
-(Neumann) and p = 0 in the air beyond the band and above an open top (Dirichlet), solved by Jacobi-
-preconditioned CG. Every band cell is then divergence-free (to ``DIV_FREE_TOL`` of the largest
-divergence) and the water faces keep their projected values. Measured on the same slosh: ∫∇·u -1.1 %
-over 400 substeps, and the volume within 0.5 % over 1000. On the dam break (dx 0.01, PLS + BFECC, with
-the open-top fix of levelset.advect_phi_open_top) it costs about 3 % more of the water to thin sheets.
+moves. With ``band`` > 0 the extension is then projected in a thin band of air (``DIV_FREE_BAND``
+cells, Chebyshev, around the water): a Poisson problem in the band cells with the faces touching
+water, the walls and the solids fixed (Neumann) and p = 0 in the air beyond the band and above an open
+top (Dirichlet), solved by Jacobi-preconditioned CG. Every band cell is then divergence-free (to
+``DIV_FREE_TOL`` of the largest divergence) and the water faces keep their projected values. The
+volume this keeps: tests/water/test_solver.py (slosh) and bench/bench_volume.py.
 """
 
 from __future__ import annotations
@@ -44,9 +41,8 @@ from .grid import crossing_box, dilate_cells, tile_range, tile_shape
 FIXED, UNKNOWN, KNOWN = -1, 0, 1
 
 DIV_FREE_BAND = 2  # air cells within this many cells (Chebyshev) of the water get a divergence-free extension
-# CG stops at max |div| <= tol * the largest band divergence before it. Measured on the 16³ slosh over
-# 1000 substeps: 1e-6, 1e-4 and 1e-3 keep the same volume (1.005, 1.007, 1.005 V0 with PLS and BFECC),
-# and 1e-3 takes 22 iterations a 64³ substep instead of 40.
+# CG stops at max |div| <= tol * the largest band divergence before it: tighter tolerances keep no more
+# of the volume, and cost more iterations.
 DIV_FREE_TOL = 1e-3
 DIV_FREE_MAX_ITERATIONS = 100
 # a band face's neighbour code in the band solve: a fixed face (wall, solid, water), or p = 0 beyond it
@@ -94,8 +90,7 @@ def _mark(q, axis, phi, solid, use_solid, open_top, up, nt, tiles, water_only, c
 
     A tile all of whose cells are water (``water_only``; without solids) has no UNKNOWN face: each of
     its faces has a cell of the tile on one side, so it is a wall or touches water. Its faces are
-    marked from their index alone, which reads no φ (a full 128³ tank's extrapolate_velocity: 4.2
-    against 16.1 ms)."""
+    marked from their index alone, which reads no φ."""
     n = phi.shape
     top_wall = not (open_top and axis == up)  # the face past the last cell along the axis is a wall
     for t in prange(tiles.shape[0]):
@@ -323,8 +318,8 @@ def _band_cells(phi, solid, band: int):
 
     The box is the bounding box of the sign changes of φ grown by the band: each such air cell has a
     water cell within the band that borders air (the first on a lattice path to any water cell
-    within it), so the dilation of the water inside the box finds them all. A full tank has no box;
-    whole-grid passes cost 11 ms at 128³ with nothing to find."""
+    within it), so the dilation of the water inside the box finds them all. A full tank has no box,
+    and no whole-grid pass is made for it."""
     box = crossing_box(phi, band)
     if box is None:
         return np.zeros((0, 3), np.int64), np.full((1, 1, 1), -1, np.int64), np.zeros(3, np.int64)
@@ -390,7 +385,7 @@ def extrapolate_velocity(u, v, w, phi, layers: int, tiles: np.ndarray | None = N
                          open_top: bool = True, up_axis: int = 1, band: int = 0) -> None:
     """In place: extend the MAC velocity from the faces touching water (φ < 0) ``layers`` faces out,
     then make it divergence-free in the air within ``band`` cells of the water (0: no projection;
-    ``DIV_FREE_BAND`` is the measured choice, see the module notes).
+    the water solver uses ``DIV_FREE_BAND``, see the module notes).
 
     ``tiles`` is the (n, 3) list of active tiles to visit (None: all). Wall faces (all six box sides,
     less the top if ``open_top``) and faces of ``solid`` cells are set to 0.

@@ -299,7 +299,7 @@ def _crossing_slabs(phi, lo, hi):
     """Per x-slab i: the smallest and largest (i, j, k) of the cells on either side of a sign change of
     φ (< 0 against >= 0) to a face neighbour in that slab or the next; lo[i, 0] = -1 if there is none.
     The k loop has no branch on the data (a neighbour past the grid is read as the cell itself, which
-    never changes sign), so it vectorises: 0.9 against 3.8 ms on a 128³ grid."""
+    never changes sign), so it vectorises."""
     nx, ny, nz = phi.shape
     for i in prange(nx):
         a0, a1, b0, b1, c0, c1 = nx, -1, ny, -1, nz, -1
@@ -372,8 +372,7 @@ def zero_rows(rows, q):
     """q = 0 on the rows (i, j, k0, k1): samples (i, j, k0) ... (i, j, k1 - 1)."""
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        # a slice, not q[i, j, k] for k in k0..k1-1, whose wrap-around select kept the loop scalar: 0.6
-        # against 1.0 ms over a 128³ grid's rows
+        # a slice, not q[i, j, k] for k in k0..k1-1, whose wrap-around select keeps the loop scalar
         q[i, j, k0:k1] = 0.0
 
 

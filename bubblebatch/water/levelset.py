@@ -22,9 +22,7 @@ def open_top_ghost(phi: np.ndarray, dx: float, up_axis: int = 1) -> np.ndarray:
     Sampling clamps φ to the outermost cells, which is right at a wall (the level set meets it at a
     right angle) but makes an open top an inflow of whatever the top cells hold: a water film at the
     top falling back down traces its departure points above the box, reads its own value and stays
-    water, a source that never empties. Measured on shots/dam_break.toml (dx 0.01, PLS + BFECC, 1 s),
-    41 % of the initial water came in through the top and 8 % left through it. Used by
-    ``advect.advect_scalar(..., air_above=axis)``.
+    water, a source that never empties. Used by ``advect.advect_scalar(..., air_above=axis)``.
     """
     top = np.take(phi, [phi.shape[up_axis] - 1], axis=up_axis)
     return np.maximum(top + float(dx), 0.5 * float(dx))

@@ -9,11 +9,9 @@ Transfers are trilinear prolongation P and restriction R = Pᵀ/8 (the (1,3,3,1)
 the coarse right-hand side is 4 R r, the ratio of the h² scalings of (2). Smoothing is red-black
 Gauss-Seidel, `smoothing` sweeps red-then-black going down and black-then-red coming up, with
 `boundary` extra sweeps on the water cells next to air or a wall (the boundary smoothing of McAdams
-et al.; a thin band, 6 % of the cells of a 128³ tank), also mirrored; the bottom solve is a
-mirrored sequence of sweeps. The V-cycle is thus a symmetric linear operator and a valid PCG
-preconditioner. Measured on a wavy half-full tank to 1e-6 (random right-hand side): 9 iterations at
-32³, 64³ and 128³ with (smoothing, boundary) = (1, 4); without boundary smoothing, (2, 0), 11, 13, 19.
-bench/bench_pressure.py (gravity + swirl): 11, 12, 13 iterations at 64³, 128³, 256³.
+et al., which keeps the iteration count nearly flat as the grid grows), also mirrored; the bottom
+solve is a mirrored sequence of sweeps. The V-cycle is thus a symmetric linear operator and a valid
+PCG preconditioner. Iteration counts and timings: bench/bench_pressure.py.
 
 Equation numbers are those of ``poisson``.
 """
@@ -121,8 +119,7 @@ def _restrict(crows, cdiag, r, bc):
     # Per coarse row, each (a, b) pair of fine rows is summed along K for the whole row in a loop of its
     # own, on a view of the fine row from 2 K0 - 2 (affine indices 2m .. 2m + 3: the loop vectorises),
     # into per-row sums; the result is written on the water cells by a select. Each cell's sums keep
-    # their order (c, then b, then a, each from 0): same bits, 0.64 of the time at 128³, 0.75 on the
-    # first coarse level.
+    # their order (c, then b, then a, each from 0), so the bits are those of a cell-by-cell sum.
     for t in prange(crows.shape[0]):
         I, J, K0, K1 = crows[t, 0], crows[t, 1], crows[t, 2], crows[t, 3]
         n = K1 - K0
@@ -166,8 +163,8 @@ def _prolong_add(frows, fdiag, xc, x):
     # Per row, the sums of the even and of the odd fine k go into a buffer in loops of their own: along
     # a parity the coarse indices are affine in the loop index (even k = 2m reads K = m + 1 and m, odd
     # k = 2m + 1 reads m + 1 and m + 2), so on views from the first coarse cell the loops vectorise;
-    # the buffer is then added on the water cells by a select. The same sums in the same order: 0.57 of
-    # the time at 128³, 0.52 on its first coarse level, same bits.
+    # the buffer is then added on the water cells by a select. The same sums in the same order, so the
+    # bits are those of a cell-by-cell sum.
     for t in prange(frows.shape[0]):
         ip, jp, k0, k1 = frows[t, 0], frows[t, 1], frows[t, 2], frows[t, 3]
         i = ip - 1

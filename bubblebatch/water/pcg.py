@@ -59,8 +59,7 @@ def solve(system: PoissonSystem, b: np.ndarray, *, method: str = "mgpcg", tolera
     guess (padded, zero off the water, e.g. ``system.pad``); PCG then starts from r = b - A x0.
     ``scratch``: where the work vectors live (r, z, q, p and the V-cycle's), as zero-kept views that the
     solve zeroes again on its rows before it returns. Kept by the caller from solve to solve, their
-    memory is mapped once: new vectors cost a 128³ tank's solve 11-20 k page faults (1.3 µs each here),
-    and a kept scratch solves in 0.95 of the time at 128³, 0.91 at 64³. Returns (x padded and new,
+    memory is mapped once instead of page-faulted in by every solve. Returns (x padded and new,
     SolveInfo).
     """
     if method not in METHODS:

@@ -79,8 +79,8 @@ def _advect_particles(x, u, v, w, ox, oy, oz, inv_dx, dt, lo, hi, top_axis):
     many end on the top face hi along ``top_axis`` (0 if it is -1).
 
     With x in Fortran order (each coordinate contiguous, as ParticleLevelSet keeps it) LLVM
-    vectorises the loop with gathers: 9.4 against 17.0 ms on a 64³ slosh's 405 k particles, the same
-    bits. The top count is a select on the new coordinate, so that it does not stop that.
+    vectorises the loop with gathers, with the same bits. The top count is a select on the new
+    coordinate, so that it does not stop that.
     """
     on_top = 0
     top = hi[top_axis] if top_axis >= 0 else np.inf
@@ -117,7 +117,7 @@ def _phi_and_escaped(phi, cx, cy, cz, inv_dx, x, sign, radius, phi_p, escaped):
     for p in prange(x.shape[0]):
         f = trilerp(phi, (x[p, 0] - cx) * inv_dx, (x[p, 1] - cy) * inv_dx, (x[p, 2] - cz) * inv_dx)
         phi_p[p] = f
-        # & rather than a short-circuit `and`, whose branch stops the loop vectorising (1.6 against 3.3 ms)
+        # & rather than a short-circuit `and`, whose branch stops the loop vectorising
         escaped[p] = (sign[p] * f < 0.0) & (abs(f) > radius[p])
 
 
@@ -288,7 +288,7 @@ def _kept_then(a: np.ndarray, keep: np.ndarray, b: np.ndarray | None = None) -> 
     Fortran order): the kept rows are compressed straight into it, a coordinate (a contiguous column) at
     a time, in their order. Without an intermediate a[keep] of the whole rows, and without NumPy's row
     gather over a Fortran array, which is strided and returns C order for the positions setter to copy
-    again (positions of 1.57 M particles: 14 against 26 ms)."""
+    again."""
     m = int(np.count_nonzero(keep))
     tail = 0 if b is None else len(b)
     out = np.empty((m + tail,) + a.shape[1:], a.dtype, order="F")
@@ -296,7 +296,7 @@ def _kept_then(a: np.ndarray, keep: np.ndarray, b: np.ndarray | None = None) -> 
         out[:m] = a[keep]
     else:
         for e in range(a.shape[1]):
-            out[:m, e] = a[:, e][keep]  # a column at a time: np.compress(..., out=) is slower (21 against 14 ms)
+            out[:m, e] = a[:, e][keep]  # a column at a time (np.compress(..., out=) is slower)
     if tail:
         out[m:] = b
     return out
@@ -524,12 +524,11 @@ class ParticleLevelSet:
 
         They have put into φ what the grid can hold, and their spheres, too small to move φ at their own
         centre, would be folded in again every substep while redistancing takes some of it back: a
-        ratchet. Air particles trapped in water where two surfaces merge carve it away; measured on the
-        dam break (tests/water/test_volume.py, bench/bench_volume.py), it lost 23 % of the water in 3 s
-        at 2 cm and 39 % at 1 cm, most of it in the corrections after redistancing. The deletion of
-        deep-escaped particles is PhysBAM's (radius fraction 1.5); water particles in the air stand for
-        spray the grid cannot hold, so they go only deeper (2.5 radii: on the dam break 1.5 lost 13 %,
-        2 lost 7 %, 3 gained 5 %, never deleting them gained 26 %)."""
+        ratchet. Air particles trapped in water where two surfaces merge carve it away (the dam break's
+        volume: tests/water/test_volume.py, bench/bench_volume.py). The deletion of deep-escaped
+        particles is PhysBAM's (radius fraction 1.5); water particles in the air stand for spray the grid
+        cannot hold, so they go only deeper (2.5 radii, the depth that keeps the dam break's volume
+        best)."""
         p = self.params
         if not (p.drop_air or p.drop_water) or len(self) == 0:
             return

@@ -275,12 +275,10 @@ def nbsum(x, i, j, k):
 
 
 # The row kernels read and write 1D views of their rows that start at index 0 (padded rows have k0 >= 1,
-# so the centre view may start one cell early): indexed as x[i, j, k - 1], an index the compiler cannot
-# prove non-negative kept Numba's wrap-around select in every address, and the loops did not vectorise.
-# The arithmetic, and its order, is unchanged; sums stay in loops of their own, in order. Measured on
-# random rows, one process: the residual in 0.70 of the time at 128³ (0.82 at 64³), the matrix-vector
-# product 0.84, p = z + βp 0.75. Not _rbgs: its in-place, every-other-cell loop was slower on views
-# (3.6 against 3.1 ms a pair of half-sweeps at 128³).
+# so the centre view may start one cell early), so that the loops vectorise: indexed as x[i, j, k - 1],
+# an index the compiler cannot prove non-negative keeps Numba's wrap-around select in every address.
+# Sums stay in loops of their own, in order. (multigrid._rbgs, an in-place every-other-cell loop,
+# indexes the grid directly.)
 
 
 @kernel

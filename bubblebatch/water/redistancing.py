@@ -8,26 +8,20 @@ Redistancing keeps the cells at the surface and recomputes everything else from 
      functions", JCP 163), d = |φ| / |∇φ| with central differences (their one-sided maximum only where
      the central differences collapse at a kink), the closest point x - d ∇φ/|∇φ| and the normal
      there. Exact for a plane, invariant to rescaling φ, second order on curved surfaces. Where
-     | |∇φ| - 1 | <= KEEP_TOL the cell is already a distance and keeps its value exactly: without
-     that, redistancing a redistanced field moves the surface a little every time (the gradient
-     reads neighbours that were themselves recomputed), which over a shot adds up to percent of
-     volume (measured: -4 % in 60 redistances of a 6-cell sphere; with it, 0). On a curved surface
-     the stencil reads |∇φ| of an exact distance off 1 by up to about Σ_a (∂²φ/∂a²)² (cells; 0.1 on a
-     sphere of radius 4 cells), so the tolerance grows to KEEP_CURV times that, up to KEEP_CURV_MAX
-     (the curvature KMAX that a patch resolves; beyond it a kink, whose cells are rescaled): with
-     KEEP_TOL alone, 20 redistances moved a 4-cell sphere by 1.1 cells and grew it 0.8 %;
+     | |∇φ| - 1 | <= KEEP_TOL the cell is already a distance and keeps its value exactly, so that
+     redistancing a redistanced field does not move the surface again (the gradient reads neighbours
+     that were themselves recomputed). On a curved surface the stencil reads |∇φ| of an exact distance
+     off 1 by up to about Σ_a (∂²φ/∂a²)² (cells), so the tolerance grows to KEEP_CURV times that, up
+     to KEEP_CURV_MAX (the curvature KMAX that a patch resolves; beyond it a kink, whose cells are
+     rescaled);
   2. out to NEAR_CELLS cells (or the narrow band), closest points are passed between neighbours
      (Tsai 2002, "Rapid and accurate computation of the distance function using grids", JCP 178),
      each standing for a small tangent-plane patch, by Jacobi passes (parallel, thread-count
      independent);
-  3. beyond that (only without a narrow band), first-order fast sweeping (Zhao 2005, Math. Comp. 74).
+  3. beyond that (only without a narrow band), first-order fast sweeping (Zhao 2005, Math. Comp. 74;
+     the update of ``geometry.eikonal``).
 Chosen over PDE reinitialisation with the Russo-Smereka fix: no pseudo time step, the cost is a few
 passes over the band whatever its width, and the surface cannot drift over pseudo-time iterations.
-Measured on a sphere of radius 7 cells: one redistance of 2× the exact distance puts the surface cells
-within 0.02 dx of it and the band within 0.07 dx. Rejected alternatives, measured: the linear-
-interpolation crossing along each axis (biased inwards on convex surfaces), the one-sided maximum
-everywhere (biased by O(dx/R)), Godunov fast sweeping right from the surface (first order: 0.3 dx off
-within three cells).
 """
 
 from __future__ import annotations
@@ -116,8 +110,7 @@ def _sphere_curvature(phi, i, j, k):
 
 def _beside_other_sign(phi: np.ndarray) -> np.ndarray:
     """Boolean: the cells of value p != 0 with any of their 26 neighbours of the other sign or 0, by two
-    one-cell dilations of the sign masks: branch-free passes (the interface points took 1.1 against 4.2 ms
-    with a 26-neighbour test per cell, on a 25 %-full 128³ tank's box, most of whose cells read all 26)."""
+    one-cell dilations of the sign masks (branch-free passes, rather than a 26-neighbour test per cell)."""
     return (dilate_cells(phi <= 0.0, 1) & (phi > 0.0)) | (dilate_cells(phi >= 0.0, 1) & (phi < 0.0))
 
 
@@ -367,8 +360,7 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
     # boundary of the sweeping below, so two more passes let them find their best closest point
     for _ in range(reach if cap < np.inf else reach + 2):
         # a pass visits only the rows of the cells beside one that moved in the last (no other cell can
-        # change; on a 64³ slosh 10-34 k of the band's 68 k cells); its marks start cleared, and it sets
-        # those of the cells it writes
+        # change); its marks start cleared, and it sets those of the cells it writes
         rows = mask_rows(dilate_cells(state[3], 1) & free)
         buf[3][...] = False
         _carry_rows(rows, free, *state, *buf)
@@ -400,8 +392,8 @@ def redistance(
     ±``width`` (±inf without a width) with φ's sign.
 
     ``out``: the C-contiguous float64 array of φ's shape to write the result into instead of a new
-    one; it may be ``phi`` itself (redistancing in place), which saves a caller that no longer needs
-    the old φ a new grid and its page faults. The bits are the same.
+    one; it may be ``phi`` itself (redistancing in place), which spares a caller that no longer needs
+    the old φ a new grid. The bits are the same.
     """
     phi = np.ascontiguousarray(phi, dtype=np.float64)
     if phi.ndim != 3:

@@ -1,12 +1,11 @@
 """Work arrays kept from one substep to the next.
 
 A grid-sized temporary allocated afresh for each call costs more than the work it holds where the
-water is small: the operating system maps and zeroes its pages on first touch (at 128³, six 17 MB
-BFECC temporaries held at once cost 3.5 ms a copy against 1.2 ms into memory already mapped). A
-``Scratch`` keeps one flat float64 buffer per name, grown to the largest request, and hands out
-C-contiguous views of its first cells, so that the calls of one stage share them (the four fields
-of an advection). Its arrays are temporaries only: nothing that outlives the call that asked for it
-may be one (a view is overwritten by the next request of that name).
+water is small: the operating system maps and zeroes its pages on first touch. A ``Scratch`` keeps
+one flat float64 buffer per name, grown to the largest request, and hands out C-contiguous views of
+its first cells, so that the calls of one stage share them (the four fields of an advection). Its
+arrays are temporaries only: nothing that outlives the call that asked for it may be one (a view is
+overwritten by the next request of that name).
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ One substep of ``WaterSolver.step(dt)`` reads like the method (Enright, Marschne
 
 Gravity comes after advection, beside the projection (the operator splitting of Stam 1999 and Bridson 2015):
 added before advection, its unprojected increment would carry φ down by g dt² every substep, and a
-tank at rest would lose ~1 % of its water a substep at dt = 0.01 s, dx = 6 mm.
+tank at rest would lose water.
 
 Everything is limited to the active tiles (grid.py): tiles holding water or next to one that does.
 Faces of tiles that leave the active set are reset to zero, so the air velocity stays clean.
@@ -198,18 +198,16 @@ class WaterSolver:
         # probe(stage, phi): called with φ after each stage of the surface's substep (bench_volume)
         self.probe = None
         # BFECC's five temporaries, shared by the four fields and kept from substep to substep: 41 B/cell
-        # more at the substep's peak (the projection), for no OS page faults in them (measured on a
-        # 25 %-full 128³ tank: advection 0.12 s a substep kept, 0.18 s released after each substep);
-        # likewise the projection's work vectors (pressure.solve), which the solve leaves all zero; two
-        # zero-kept buffers serve both BFECC and the solve (scratch.SHARED_ZEROS)
+        # more at the substep's peak (the projection), for no OS page faults in them; likewise the
+        # projection's work vectors (pressure.solve), which the solve leaves all zero; two zero-kept
+        # buffers serve both BFECC and the solve (scratch.SHARED_ZEROS)
         self._scratch = Scratch()
         # the u, v, w and φ that the last substep replaced, for the next to write into (scratch.Recycled):
         # 32 B/cell kept between substeps, none more at the peak, where the old and the new state live
         # side by side as before
         self._recycled = Recycled()
         # the pressure (Pa) of the last two substeps and the last one's dt: the next solve's first
-        # guess, extrapolated linearly in time (measured on the 64³ slosh: 7-8 iterations a solve
-        # against 9 from the last pressure alone)
+        # guess, extrapolated linearly in time (closer than the last pressure alone: fewer iterations)
         self._pressure, self._pressure_prev = (
             None if a is None else np.ascontiguousarray(a, np.float64).copy() for a in (_pressure, _pressure_prev))
         for a in (self._pressure, self._pressure_prev):
@@ -422,9 +420,8 @@ class WaterSolver:
         max speed (m/s), PLS particles, the volume control's account (m³: its target, the outflow through
         the open top, the correction its sources have put in, and ``surface_volume``, the water volume less
         that correction: what the surface method alone would have; its source, 1/s), and seconds per
-        stage. ``volume=False`` leaves the volumes out:
-        it costs a pass over φ (a tenth of a 64³ substep), which a caller reading the solve's numbers
-        every substep need not pay."""
+        stage. ``volume=False`` leaves the volumes out: they cost a pass over φ, which a caller reading
+        the solve's numbers every substep need not pay."""
         d = asdict(self._stats)
         if volume:
             d["water_volume"] = self.water_volume()
