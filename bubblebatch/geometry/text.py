@@ -10,8 +10,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 
 def default_font() -> str:
     """DejaVu Sans Bold, which ships with matplotlib."""
@@ -64,10 +62,3 @@ def validate_font(font: str) -> str | None:
         return f"cannot read it as a font ({type(e).__name__}: {e})"
     return None
 
-
-def glyph_labels(mesh) -> np.ndarray:
-    """Body index per face of a text mesh (trimesh's connected components)."""
-    import trimesh
-
-    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
-    return np.asarray(labels)

@@ -6,7 +6,6 @@ Everything here reads the run folder (frame caches, the run's shot); nothing is 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -161,8 +160,3 @@ def water_section(grids: dict, meta: dict, v: View):
     ext = [origin[v.h], origin[v.h] + dx * phi.shape[v.h], origin[v.v], origin[v.v] + dx * phi.shape[v.v]]
     return mask, ext
 
-
-def run_shot_cfg(run_dir: Path) -> dict:
-    from ..sim.session import load_run_shot
-
-    return load_run_shot(Path(run_dir)).cfg

@@ -18,13 +18,10 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
-# Offsets (in cells) of the first sample of each field from ``origin``: cell centres sit half a cell in
-# on every axis, a MAC face component sits on the grid lines along its own axis.
+# Offset (in cells) of the first cell centre from ``origin``: half a cell in on every axis.
 CELL_OFFSET = (0.5, 0.5, 0.5)
-U_OFFSET = (0.0, 0.5, 0.5)
-V_OFFSET = (0.5, 0.0, 0.5)
-W_OFFSET = (0.5, 0.5, 0.0)
-# the same four sample grids by number, for kernels (``velocity_at_sample``, advect)
+# the four sample grids (cell centres and the three MAC face components) by number, for kernels
+# (``velocity_at_sample``, advect)
 CELL, U_FACE, V_FACE, W_FACE = 0, 1, 2, 3
 
 
