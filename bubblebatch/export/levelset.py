@@ -7,9 +7,8 @@ The surface is Zhu & Bridson's (2005, "Animating sand as a fluid", §3.3) partic
 
 negative inside the air. The kernel radius R_i defaults to 3.5 r_i, that is 1.75 particle spacings for
 r_i half the packing spacing (``bubblebatch.model.particles``), a little under Zhu & Bridson's two, so
-that a packed ball encloses the particles' own volume N (2r)^3 to 1 % (4 r_i, the bubbles' SPH support,
-loses 5-7 %; 3 r_i gains 3-4 % with a rougher surface). An isolated particle gives the exact sphere of
-radius r_i.
+that a packed ball encloses the particles' own volume N (2r)^3 to 1 %. An isolated particle gives the
+exact sphere of radius r_i.
 
 phi is only a distance close to its zero set: deep inside it levels off at about -r_bar, and where no
 particle is within reach it is undefined. So the zero set is kept and the band around it is redistanced
@@ -34,9 +33,8 @@ first-order distance near the surface (the cube root undoes the kernel's cube, w
 of (1/2 - f) / |grad f| on a lone particle's sphere), and the rest (tiles, redistancing, union of
 bubbles) is the same. Each particle claims the box of its kernel's support plus the band.
 
-Zhu & Bridson stays the default: on bubbles as coarse as this simulation's (4-8 particles through) it
-is the closer and smoother surface, it already shows a flattened bubble flattened, and it builds in
-about half the time (``bench/bench_export.py``).
+Zhu & Bridson stays the default: on bubbles as coarse as this simulation's (a few particles through)
+it is the closer and smoother surface, and it builds faster (``bench/bench_export.py``).
 
 Kernels are deterministic: each tile is owned by one thread, which adds its particles' contributions in
 particle order; the Eikonal sweeps read only the previous sweep's values.
@@ -52,9 +50,10 @@ from numba import prange
 from bubblebatch.bubbles.neighbours import find_neighbours
 from bubblebatch.export.anisotropy import ISO, AnisotropicKernels, Kernels, anisotropic_kernels
 from bubblebatch.export.anisotropy import KERNEL_SCALE as ANISOTROPIC_KERNEL_SCALE
+from bubblebatch.geometry.eikonal import godunov_update
+from bubblebatch.geometry.shapes import TILE
 from bubblebatch.jit import kernel
 
-TILE = 8                  # voxels per tile edge, = an OpenVDB leaf node
 _KEY_BITS = 21            # tile coordinates are packed into one int64 key, 21 bits each
 _KEY_OFF = 1 << (_KEY_BITS - 1)
 KERNEL_SCALE = 3.5        # default kernel radius R_i / r_i (see the module docstring)
@@ -520,7 +519,7 @@ def _interface_distance(phi, nbr, dx, bg, dist, fixed):
 
 @kernel(parallel=True)
 def _eikonal_sweep(src, fixed, nbr, active, dx, bg, dst, changed):
-    """One Jacobi sweep of Godunov's upwind update for |grad d| = 1 (Zhao 2005; Bridson 2015 §4.3).
+    """One Jacobi sweep of Godunov's upwind update for |grad d| = 1 (``geometry.eikonal``).
 
     Only ``active`` tiles are computed; the others must already hold the same values in ``src`` and
     ``dst`` (true for a tile that changed neither itself nor beside a changed tile in the last sweep).
@@ -539,21 +538,8 @@ def _eikonal_sweep(src, fixed, nbr, active, dx, bg, dst, changed):
                     if fixed[t, a - 1, b - 1, c - 1]:
                         dst[t, a - 1, b - 1, c - 1] = old
                         continue
-                    u0 = min(h[a - 1, b, c], h[a + 1, b, c])
-                    u1 = min(h[a, b - 1, c], h[a, b + 1, c])
-                    u2 = min(h[a, b, c - 1], h[a, b, c + 1])
-                    # sort so that s0 <= s1 <= s2
-                    s0 = min(u0, min(u1, u2))
-                    s2 = max(u0, max(u1, u2))
-                    s1 = max(min(u0, u1), min(max(u0, u1), u2))
-                    u = s0 + dx
-                    if u > s1:
-                        e = s0 - s1
-                        u = 0.5 * (s0 + s1 + np.sqrt(max(0.0, 2.0 * dx * dx - e * e)))
-                        if u > s2:
-                            s = s0 + s1 + s2
-                            disc = s * s - 3.0 * (s0 * s0 + s1 * s1 + s2 * s2 - dx * dx)
-                            u = (s + np.sqrt(max(0.0, disc))) / 3.0
+                    u = godunov_update(min(h[a - 1, b, c], h[a + 1, b, c]), min(h[a, b - 1, c], h[a, b + 1, c]),
+                                       min(h[a, b, c - 1], h[a, b, c + 1]), dx)
                     dst[t, a - 1, b - 1, c - 1] = min(old, min(u, bg))
                     if dst[t, a - 1, b - 1, c - 1] != old:
                         n += 1
