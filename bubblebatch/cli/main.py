@@ -9,17 +9,17 @@ import traceback
 import click
 
 from .. import __version__
-from ..errors import EXIT_ERROR, UserError
+from ..errors import EXIT_ERROR, ReportedError
 
 
 class _Group(click.Group):
-    """Turns errors into one line and an exit code (``bubblebatch.errors``): bad input the error's own
-    code (2), unexpected 1 (traceback only with -v)."""
+    """Turns errors into one line and an exit code (``bubblebatch.errors``): a reported error (bad
+    input, the substep guard, a failed run) its own code, unexpected 1 (traceback only with -v)."""
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
-        except UserError as err:
+        except ReportedError as err:
             for line in str(err).splitlines():
                 click.echo(f"error: {line}", err=True)
             ctx.exit(err.exit_code)

@@ -25,15 +25,15 @@ class VariantJob:
 def run_variant(job: VariantJob) -> dict:
     """Run the variant to its frame_end; returns state, frame, wall_s, resumed_from and error (or None).
 
-    Bad input and a diverged simulation come back as ``state = "failed"`` with the message (exceptions
+    Bad input, a diverged simulation, the substep guard and a refused write come back as
+    ``state = "failed"`` with the message (exceptions
     do not cross processes with their messages intact); a lost worker is Dask's to retry.
     """
     from pathlib import Path
 
     from ..io import checkpoint
     from ..jit import set_threads
-    from ..errors import UserError
-    from ..sim.run import SimulationDiverged
+    from ..errors import ReportedError
     from ..sim.session import resume_run, start_run
 
     t0 = time.perf_counter()
@@ -54,7 +54,7 @@ def run_variant(job: VariantJob) -> dict:
                 resumed_from = None
         if result is None:
             result = start_run(job.shot, overwrite=True)
-    except (UserError, SimulationDiverged) as err:
+    except ReportedError as err:
         return {"state": "failed", "frame": None, "wall_s": round(time.perf_counter() - t0, 3),
                 "resumed_from": resumed_from, "error": str(err).splitlines()[0]}
     return {"state": result.state, "frame": result.frame, "wall_s": round(time.perf_counter() - t0, 3),
