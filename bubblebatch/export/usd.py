@@ -15,7 +15,9 @@ code), ``widths`` float (m, diameters), ``ids`` int64 (particle id, stable over 
 
 from __future__ import annotations
 
+import errno
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -81,6 +83,41 @@ def write_points_usd(path: str | os.PathLike, *, positions, velocities, radii, i
         primvars.CreatePrimvar(name, type_name, UsdGeom.Tokens.vertex).Set(array.FromNumpy(a[key]))
 
     with atomic_path(path) as tmp:
-        if not stage.GetRootLayer().Export(str(tmp)):
-            raise OSError(f"USD could not write {tmp}")
+        _export_layer(stage.GetRootLayer(), tmp)
     return path
+
+
+def _export_layer(layer, tmp: Path) -> None:
+    """``layer.Export(tmp)``, its C++ diagnostics on stderr folded into one OSError when it fails.
+
+    USD reports a refused write (a full disk) as a Tf.ErrorException and as error lines of its own on
+    stderr; both become one message, with the errno its text names (ENOSPC, EACCES, EROFS) when it
+    names one, so that the run stops with one line. On success the lines go to stderr as before.
+    """
+    import sys
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    failure = None
+    with tempfile.TemporaryFile() as buf:
+        os.dup2(buf.fileno(), 2)
+        try:
+            ok = layer.Export(str(tmp))
+        except Exception as err:  # noqa: BLE001 - pxr.Tf.ErrorException, whatever USD raises
+            ok, failure = False, str(err)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        buf.seek(0)
+        noise = buf.read().decode("utf-8", "replace")
+    if ok:
+        if noise:
+            sys.stderr.write(noise)
+        return
+    text = " ".join(((failure or "") + " " + noise).split())
+    code = next((c for c in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES) if os.strerror(c) in text), None)
+    why = os.strerror(code) if code is not None else "USD could not write the file"
+    detail = re.findall(r"'([^']*(?:writ|open)[^']*)'", text)
+    raise OSError(code or errno.EIO, f"{why} (USD: {detail[-1] if detail else text[:200] or 'Export failed'})",
+                  str(tmp))

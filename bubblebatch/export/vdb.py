@@ -15,6 +15,7 @@ Conventions every reader (Houdini, Blender, Arnold, RenderMan, Karma) gets:
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import re
@@ -74,9 +75,29 @@ def write_frame_vdb(path: str | os.PathLike, *, bubbles: SparseLevelSet | None =
     for g in grids:
         g.creator = creator
     with atomic_path(path) as tmp:
-        vdb.write(str(tmp), grids=grids, metadata=meta)
+        _write(tmp, grids, meta)
         stamp_content_uuid(tmp)
     return Path(path)
+
+
+def _write(tmp: Path, grids: list, meta: dict) -> None:
+    """``vdb.write``, with the refusals OpenVDB does not report as OSError: its errors become one (with
+    the errno their text names), and since it cuts a file short on a full disk without any error, a disk
+    left without a free block after the write counts as the write refused (ENOSPC)."""
+    try:
+        vdb.write(str(tmp), grids=grids, metadata=meta)
+    except OSError:
+        raise
+    except Exception as err:  # noqa: BLE001 - pyopenvdb raises plain RuntimeError / IOError-like errors
+        text = str(err)
+        code = next((c for c in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES) if os.strerror(c) in text),
+                    None)
+        if code is None:
+            raise
+        raise OSError(code, f"{os.strerror(code)} (OpenVDB: {text})", str(tmp)) from None
+    fs = os.statvfs(tmp.parent)
+    if (fs.f_bfree if os.geteuid() == 0 else fs.f_bavail) == 0:
+        raise OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} (OpenVDB filled the disk)", str(tmp))
 
 
 # OpenVDB's file header: magic (8 bytes), file version and library major/minor (4 each), has-grid-offsets

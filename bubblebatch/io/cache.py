@@ -11,7 +11,7 @@ import h5py
 import numpy as np
 
 from ..model.particles import FIELDS, AirParticles
-from .atomic import atomic_path
+from .atomic import h5_file_atomic
 
 FORMAT = "bubblebatch-frame"
 
@@ -32,20 +32,19 @@ class FrameData:
 def write_frame(path: Path, data: FrameData, compression: str | None) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     comp = None if compression in (None, "none") else compression
-    with atomic_path(path, durable=False) as tmp:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = FORMAT
-            f.attrs["frame"] = data.frame
-            f.attrs["time"] = data.time
-            f.attrs["meta"] = json.dumps(data.meta)
-            g = f.create_group("particles")
-            for k in FIELDS:
-                a = data.particles.arrays[k]
-                g.create_dataset(k, data=a, compression=comp if a.size else None)
-            gg = f.create_group("grids")
-            for k, a in data.grids.items():
-                a = np.asarray(a)
-                gg.create_dataset(k, data=a, compression=comp if a.ndim and a.size else None)
+    with h5_file_atomic(path, durable=False) as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["frame"] = data.frame
+        f.attrs["time"] = data.time
+        f.attrs["meta"] = json.dumps(data.meta)
+        g = f.create_group("particles")
+        for k in FIELDS:
+            a = data.particles.arrays[k]
+            g.create_dataset(k, data=a, compression=comp if a.size else None)
+        gg = f.create_group("grids")
+        for k, a in data.grids.items():
+            a = np.asarray(a)
+            gg.create_dataset(k, data=a, compression=comp if a.ndim and a.size else None)
 
 
 def read_frame(path: Path) -> FrameData:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import re
 from pathlib import Path
 
@@ -23,7 +22,7 @@ from .. import __version__
 from ..model.particles import FIELDS, AirParticles
 from ..model.state import Clock, Counters, EmitterState, SimState
 from ..errors import UserError
-from .atomic import atomic_path
+from .atomic import h5_file_atomic
 
 FORMAT = "bubblebatch-checkpoint"
 SCHEMA_VERSION = 2  # 2: generic stage state (/stage_state), shot hash over mesh contents
@@ -67,28 +66,27 @@ def write_checkpoint(directory: Path, state: SimState, shot, compression: str | 
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / checkpoint_name(state)
     comp = None if compression in (None, "none") else compression
-    with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = FORMAT
-            f.attrs["schema_version"] = SCHEMA_VERSION
-            f.attrs["bubblebatch_version"] = __version__
-            f.attrs["shot_toml"] = shot.text
-            f.attrs["shot_overrides"] = json.dumps(shot.overrides)
-            f.attrs["shot_hash"] = shot.hash
-            f.attrs["scalars"] = json.dumps(_scalars(state))
-            g = f.create_group("particles")
-            for k in FIELDS:
-                a = state.particles.arrays[k]
-                g.create_dataset(k, data=a, compression=comp if a.size else None)
-            sg = f.create_group("stage_state")
-            for owner in sorted(state.stage_state):
-                if not state.stage_state[owner]:
-                    continue
-                og = sg.create_group(owner)
-                for k, a in sorted(state.stage_state[owner].items()):
-                    a = np.asarray(a)
-                    og.create_dataset(k, data=a, compression=comp if a.ndim and a.size else None)
-            f.attrs["state_sha256"] = state_digest(state)
+    with h5_file_atomic(path) as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["bubblebatch_version"] = __version__
+        f.attrs["shot_toml"] = shot.text
+        f.attrs["shot_overrides"] = json.dumps(shot.overrides)
+        f.attrs["shot_hash"] = shot.hash
+        f.attrs["scalars"] = json.dumps(_scalars(state))
+        g = f.create_group("particles")
+        for k in FIELDS:
+            a = state.particles.arrays[k]
+            g.create_dataset(k, data=a, compression=comp if a.size else None)
+        sg = f.create_group("stage_state")
+        for owner in sorted(state.stage_state):
+            if not state.stage_state[owner]:
+                continue
+            og = sg.create_group(owner)
+            for k, a in sorted(state.stage_state[owner].items()):
+                a = np.asarray(a)
+                og.create_dataset(k, data=a, compression=comp if a.ndim and a.size else None)
+        f.attrs["state_sha256"] = state_digest(state)
     return path
 
 
@@ -144,8 +142,3 @@ def newest_good_checkpoint(directory: Path, warn) -> tuple[SimState, dict, Path]
             warn(f"{err}; skipped")
     raise CheckpointError(f"{directory}: no usable checkpoint" + ("" if candidates else " (none written)"))
 
-
-def remove_tmp_files(directory: Path) -> None:
-    if directory.is_dir():
-        for p in directory.glob(".*.tmp*"):
-            os.unlink(p)
