@@ -53,6 +53,10 @@ def command(run_dir, frames, formats, voxel_size, up, workers, scheduler, thread
     jobs = [ExportJob(str(cache_path(run, shot.name, f).resolve()), str(run.resolve()), tuple(chosen),
                       tuple(out["grids"] or ["bubbles"]), voxel_size or out["voxel_size"], up or out["up_axis"],
                       out["surface_method"], task_threads) for f in todo]
+    from ..export.frame import export_paths
+    from ..io import manifest
+
+    manifest.record(run, [export_paths(run, shot.name, f)[k] for f in todo for k in chosen])
     results = map_tasks(export_cached_frame, jobs, workers=min(n_workers, len(jobs)), scheduler=scheduler)
     n = sum(len(r) for r in results)
     click.echo(f"exported {len(todo)} frame(s) ({n} files: {', '.join(chosen)}) into {run}")

@@ -55,6 +55,10 @@ def command(run_dir, frames, out_file, views, colour_by, size, overwrite):
     if not out.parent.is_dir():
         raise UserError(f"--out: folder {out.parent} does not exist")
     sheet = render_sheet(rows, chosen, names, size=wh, colour_by=colour_by)
+    if out_file is None:
+        from ..io import manifest
+
+        manifest.record(Path(run_dir), [out])  # the run folder's own preview.png
     save_png(sheet, out)
     click.echo(f"preview: {out} ({sheet.width}x{sheet.height}, {len(rows)} row(s) x {len(chosen)} frame(s), "
                f"{time.perf_counter() - t0:.2f} s)")

@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..io.cache import FrameData, cache_path, write_frame
-from ..export.frame import export_frame, formats_for
+from ..export.frame import export_frame, export_paths, formats_for
+from ..io import manifest
 from ..model.stage import GridSource
 from ..model.state import SimState
 
@@ -32,6 +33,9 @@ class FrameWriter:
             grids.update(g)
             meta.update(m)
         data = FrameData(state.clock.frame, state.clock.time, state.particles.copy(), grids, meta)
+        paths = export_paths(self.run_dir, self.meta["shot"], data.frame)
+        manifest.record(self.run_dir, [cache_path(self.run_dir, self.meta["shot"], data.frame)]
+                        + [paths[f] for f in self.formats])
         write_frame(cache_path(self.run_dir, self.meta["shot"], data.frame), data, out["compression"])
         if self.formats:
             export_frame(data, self.run_dir, self.formats, grids=out["grids"], voxel_size=out["voxel_size"],
