@@ -23,6 +23,7 @@ import numpy as np
 
 from ..model.colliders import Colliders
 from ..model.particles import AirParticles
+from ..model.stage import StepControl
 from ..model.state import SimState, next_substep
 from ..model.water_field import WaterField
 from . import clusters, emit, neighbours, sph
@@ -85,6 +86,7 @@ class BubbleStage:
 
             self.contact = ColliderContact(colliders)
         self._prep: _Prepared | None = None
+        self.control = StepControl()  # the run loop puts its substep guard here (bubblebatch.model.stage)
         self._frame = _FrameCounters()
         self.bubble_count = 0
 
@@ -169,7 +171,9 @@ class BubbleStage:
         done = 0.0
         while done < dt:
             t = state.clock.time + done
-            h, last = next_substep(self._dt_limit(state, t), dt - done)
+            limit = self.control.dt_scale * self._dt_limit(state, t)
+            self.control.substep(self.name, limit, state)  # the run loop's guard: counts, floors, speeds
+            h, last = next_substep(limit, dt - done)
             self._substep(state, h, t)
             done = dt if last else done + h
 

@@ -5,7 +5,7 @@ The run loop asks every stage for its largest stable substep and then advances e
 
 Every stage is a :class:`Stage`. A stage may also provide any of the optional hooks, each declared
 below as its own protocol, which the run loop tests with ``isinstance``: :class:`KeepsOwnArrays`,
-:class:`GridSource` and :class:`ChecksFinite`.
+:class:`GridSource`, :class:`ChecksFinite`, :class:`BoundsSpeed` and :class:`Subcycles`.
 """
 
 from __future__ import annotations
@@ -53,3 +53,29 @@ class ChecksFinite(Protocol):
 
     def finite(self) -> bool:
         """False when the stage's own arrays hold NaN/Inf (the run stops, skipping its checkpoint)."""
+
+
+@runtime_checkable
+class BoundsSpeed(Protocol):
+    """A stage whose own arrays move (the water): the run loop holds their speed to solver.max_speed."""
+
+    def max_speed(self) -> float:
+        """The largest speed in the stage's own arrays after its last step (m/s; NaN if they went bad)."""
+
+
+class StepControl:
+    """The run loop's hold on the substeps a stage takes inside its own step (the bubbles' subcycle
+    beside the grid water): a factor on their stability limit (below 1 on a retry of a diverged frame)
+    and a check before each one (the substep guard). This default changes and checks nothing."""
+
+    dt_scale: float = 1.0
+
+    def substep(self, stage: str, limit: float, state: SimState) -> None:
+        """Called before each inner substep with its stability limit (s, scaled); raises to stop the frame."""
+
+
+@runtime_checkable
+class Subcycles(Protocol):
+    """A stage that may take several substeps of its own inside one substep of the run loop."""
+
+    control: StepControl

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,6 +50,15 @@ class SimState:
     # digested as is. The grid water is "water" (empty for still water); a control term keeps its
     # bookkeeping under its own name.
     stage_state: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def copy(self, share: frozenset[str] | set[str] = frozenset()) -> "SimState":
+        """A deep copy (the run loop's last good frame); the ``stage_state`` owners in ``share`` are shared
+        with this state, not copied (arrays nobody writes in place)."""
+        kept = {k: (v if k in share else copy.deepcopy(v)) for k, v in self.stage_state.items()}
+        return SimState(clock=dataclasses.replace(self.clock), particles=self.particles.copy(),
+                        next_pid=self.next_pid, next_bubble=self.next_bubble,
+                        emitters=[copy.deepcopy(e) for e in self.emitters],
+                        counters=dataclasses.replace(self.counters), stage_state=kept)
 
     @property
     def water(self) -> dict[str, Any]:

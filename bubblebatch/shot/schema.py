@@ -98,8 +98,17 @@ SECTIONS: tuple[Section, ...] = (
     Section("solver", "Time stepping and solver tolerances.", (
         _k("cfl", "float", 0.5, "", "CFL number: a particle moves at most this many particle radii a substep",
            lo=0, lo_open=True, hi=5),
-        _k("max_substeps", "int", 500, "", "substeps a frame may take before the run says so in its log and stats",
-           lo=1, hi=1_000_000),
+        _k("max_substeps", "int", 2000, "", "substeps a frame may take: past it the substep guard stops the run "
+           "(or warns, see on_substep_limit)", lo=1, hi=1_000_000),
+        _k("min_dt", "float", 1e-6, "s", "floor of the stable substep: below it the substep guard stops the run "
+           "(or warns); 0: no floor", lo=0, hi=1),
+        _k("on_substep_limit", "str", "stop", "", "what the substep guard does when a frame passes max_substeps "
+           "or dt falls below min_dt: stop the run (checkpointing the last good frame) or only warn in the log "
+           "and stats", choices=("stop", "warn")),
+        _k("max_speed", "float", 10.0, "m/s", "physical bound on any air particle's or the water's speed: a frame "
+           "that passes it, or turns NaN/Inf, is redone with the CFL numbers halved", lo=0, lo_open=True, hi=1e6),
+        _k("retries", "int", 2, "", "times a diverged frame is redone (each with the CFL numbers halved again) "
+           "before the run stops as failed", lo=0, hi=20),
         _k("min_substeps", "int", 1, "", "substeps every frame takes at least", lo=1, hi=10_000),
         _k("water_cfl", "float", 1.0, "", "CFL number of the water grid: a water face moves at most this many "
            "cells a substep", lo=0, lo_open=True, hi=4),

@@ -75,6 +75,10 @@ class WaterStage:
         self._wall += time.perf_counter() - t0
         self._iterations.append(int(self.solver.last_stats(volume=False)["pressure_iterations"]))
 
+    def max_speed(self) -> float:
+        """The largest water face speed after the last step (m/s), as its CFL limit saw it."""
+        return float(self.solver.last_stats(volume=False)["max_speed"])
+
     def finite(self) -> bool:
         s = self.solver
         return bool(np.isfinite(s.phi).all() and all(np.isfinite(a).all() for a in (s.u, s.v, s.w)))

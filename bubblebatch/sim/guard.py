@@ -1,0 +1,109 @@
+"""The substep guard and the checks that find a diverged frame; the run loop (run.py) calls both.
+
+Guard: a frame whose substeps (the loop's, or a stage's own inner ones) pass solver.max_substeps, or
+whose stability limit falls below solver.min_dt, stops the run (GuardStopped, naming the stage whose
+limit was the smallest), or with solver.on_substep_limit = "warn" is only reported, once a frame.
+
+Divergence: an air particle or the water faster than solver.max_speed, or NaN/Inf anywhere, raises
+FrameDiverged; the loop then restores the last good frame and redoes it with the stages' stability
+limits scaled by ``dt_scale`` = 1/2 per retry (which halves every CFL number alike).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from ..errors import GuardStopped
+from ..model.stage import BoundsSpeed, ChecksFinite, StepControl
+from ..model.state import SimState
+
+log = logging.getLogger("bubblebatch")
+
+
+class FrameDiverged(Exception):
+    """A frame went bad: ``what`` it was, in words, and the stage it was found in."""
+
+    def __init__(self, frame: int, stage: str, what: str):
+        super().__init__(f"frame {frame}: {what} (the {stage} stage)")
+        self.frame, self.stage, self.what = frame, stage, what
+
+
+class SubstepGuard(StepControl):
+    """Counts a frame's substeps, floors its stability limit and bounds its speeds (solver section)."""
+
+    def __init__(self, solver: dict):
+        self.max_substeps = solver["max_substeps"]
+        self.min_dt = solver["min_dt"]
+        self.stops = solver["on_substep_limit"] == "stop"
+        self.max_speed = solver["max_speed"]
+        self.start_frame(0, 1.0)
+
+    def start_frame(self, frame: int, dt_scale: float) -> None:
+        self.frame, self.dt_scale = frame, dt_scale
+        self.inner: dict[str, int] = {}
+        self.exceeded: str | None = None  # what passed a limit this frame ("warn" mode goes on)
+
+    # -- the substep guard ---------------------------------------------------------------------------
+    def loop_substep(self, count: int, limit: float, stage: str) -> None:
+        """Before the loop's ``count``-th substep of the frame, whose (scaled) limit ``stage`` set."""
+        self._limits(count, limit, stage, "")
+
+    def substep(self, stage: str, limit: float, state: SimState) -> None:
+        """Before a stage's own inner substep: counted per stage, and the particles' speed checked."""
+        n = self.inner[stage] = self.inner.get(stage, 0) + 1
+        self.check_particles(state)
+        self._limits(n, limit, stage, f" of the {stage} stage's own")
+
+    def _limits(self, count: int, limit: float, stage: str, whose: str) -> None:
+        """A retry's smaller substeps (``dt_scale`` < 1) are its own doing: its budget of substeps grows by
+        1 / dt_scale, and the floor is held against the stability limit itself."""
+        what = None
+        budget = self.max_substeps / self.dt_scale
+        if count > budget:
+            more = "" if self.dt_scale == 1.0 else f" (x{1 / self.dt_scale:g} on this retry)"
+            what = (f"frame {self.frame} needs more than solver.max_substeps = {self.max_substeps}{more}{whose} "
+                    f"substeps: the {stage} stage's stability limit is down to dt = {limit:.3g} s")
+        elif math.isfinite(limit) and limit / self.dt_scale < self.min_dt:
+            what = (f"frame {self.frame}: the {stage} stage's stability limit fell to dt = "
+                    f"{limit / self.dt_scale:.3g} s, below solver.min_dt = {self.min_dt:g} s")
+        if what is None:
+            return
+        if self.stops:
+            raise GuardStopped(what)
+        if self.exceeded is None:
+            log.warning("%s (solver.on_substep_limit = \"warn\": going on)", what)
+            self.exceeded = what
+
+    # -- divergence ------------------------------------------------------------------------------------
+    def check_particles(self, state: SimState) -> None:
+        p = state.particles
+        if not len(p):
+            return
+        s2 = float(np.einsum("ij,ij->i", p.v, p.v).max())
+        if not math.isfinite(s2) or not np.isfinite(p.x).all():
+            raise FrameDiverged(self.frame, "bubbles", "air particle positions or velocities became NaN/Inf")
+        if s2 > self.max_speed ** 2:
+            raise FrameDiverged(self.frame, "bubbles", f"an air particle moves at {math.sqrt(s2):.3g} m/s, above "
+                                                      f"solver.max_speed = {self.max_speed:g} m/s")
+
+    def check_substep(self, state: SimState, stages) -> None:
+        """After each substep of the loop: the particles, and the speed of every stage that bounds one."""
+        self.check_particles(state)
+        for s in stages:
+            if isinstance(s, BoundsSpeed):
+                v = s.max_speed()
+                if not math.isfinite(v):
+                    raise FrameDiverged(self.frame, s.name, f"the {s.name} velocities became NaN/Inf")
+                if v > self.max_speed:
+                    raise FrameDiverged(self.frame, s.name, f"the {s.name} moves at {v:.3g} m/s, above "
+                                                            f"solver.max_speed = {self.max_speed:g} m/s")
+
+    def check_frame(self, state: SimState, stages) -> None:
+        """At the end of the frame: every stage's own arrays are finite, besides the substep checks."""
+        self.check_substep(state, stages)
+        for s in stages:
+            if isinstance(s, ChecksFinite) and not s.finite():
+                raise FrameDiverged(self.frame, s.name, f"the {s.name} state became NaN/Inf")
