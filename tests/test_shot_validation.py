@@ -139,3 +139,74 @@ def test_an_array_entry_that_is_not_a_table_is_named(tmp_path):
     _, ps = validate_document(doc, tmp_path)
     assert "emitters[1]: must be a table, written [[emitters]] (got 3)" in ps
     assert "shot.frame_end: must be ≥ shot.frame_start = 10 (got 5)" in ps
+
+
+# -- shots too large to run ----------------------------------------------------------------------------------
+BIG_TANK = "[domain]\nmin = [0.0, 0.0, 0.0]\nmax = [0.6, 0.6, 0.6]\nvoxel_size = 0.01\n" \
+           "[bubbles]\nparticle_radius = 0.0007\n"
+
+
+def test_an_emitter_of_huge_bubbles_is_refused_with_its_particle_count():
+    """150 mm bubbles of 0.7 mm particles: the figure in the message is what packing one would make."""
+    import re
+
+    from bubblebatch.bubbles.emit import pack_bubble
+
+    (p,) = problems(BIG_TANK + '[[emitters]]\nposition = [0.3, 0.3, 0.3]\nsize = "fixed"\ndiameter_mm = 150\n')
+    assert "emitters[0].diameter_mm: a 150 mm bubble packs about" in p, p
+    assert "above bubbles.max_particles_per_bubble = 20,000 (got 150)" in p, p
+    figure = int(re.search(r"packs about ([\d,]+) particles", p).group(1).replace(",", ""))
+    packed = len(pack_bubble([0, 0, 0], 0.150, [0, 0, 0], 0.0007, 27)[0])
+    assert figure == packed
+
+
+@pytest.mark.parametrize("diameter_mm, r_max", [(0.3, 0.0005), (4.0, 0.0005), (6.0, 0.0007), (20.0, 0.0005),
+                                                (3.3, 0.0006), (150.0, 0.0007)])
+def test_the_particles_per_bubble_estimate_follows_the_packing(diameter_mm, r_max):
+    from bubblebatch.bubbles.emit import pack_bubble
+    from bubblebatch.shot.estimate import particles_per_bubble
+
+    packed = len(pack_bubble([0, 0, 0], diameter_mm * 1e-3, [0, 0, 0], r_max, 27)[0])
+    assert particles_per_bubble(diameter_mm * 1e-3, r_max, 27) == packed
+
+
+def test_an_emitter_making_more_particles_than_memory_allows_is_refused_with_the_figure():
+    (p,) = problems(BIG_TANK + '[[emitters]]\nposition = [0.3, 0.3, 0.3]\nrate = 1e6\n')
+    assert "emitters[0].rate: the emitters would make about" in p and "particles over frames 2-48" in p, p
+    assert "above domain.memory_limit_gb = 16 (got 1e+06)" in p, p
+    # the same emitter for one frame fits
+    parse_shot_text(BIG_TANK + '[[emitters]]\nposition = [0.3, 0.3, 0.3]\nrate = 1e3\n', Path("/tmp/s/shot.toml"))
+
+
+def test_a_bubble_larger_than_the_domain_and_a_mesh_emitter_outside_it_are_refused(tmp_path):
+    import trimesh
+
+    trimesh.creation.box(extents=(0.02, 0.02, 0.02)).apply_translation([1.0, 0.1, 0.1]).export(tmp_path / "far.stl")
+    shot = tmp_path / "shot.toml"
+    shot.write_text('[domain]\nmax = [0.1, 0.3, 0.1]\n'
+                    '[[emitters]]\nposition = [0.05, 0.1, 0.05]\nsize = "uniform"\ndiameter_max_mm = 150\n'
+                    '[[emitters]]\ntype = "mesh"\nmesh = "far.stl"\n')
+    with pytest.raises(ShotError) as e:
+        load_shot(shot)
+    ps = e.value.problems
+    assert len(ps) == 2, ps
+    assert any("emitters[0].diameter_max_mm: a 150 mm bubble is larger than the domain, whose smallest side is "
+               "100 mm (got 150)" in p for p in ps), ps
+    assert any("emitters[1].mesh: the mesh spans" in p and "outside the domain" in p for p in ps), ps
+
+
+def test_an_emitter_window_on_the_initial_frame_only_is_a_warning(tmp_path):
+    from click.testing import CliRunner
+
+    from bubblebatch.cli.main import cli
+    from bubblebatch.shot.estimate import shot_warnings
+
+    text = TINY_SHOT.replace('rate = 60.0', 'rate = 60.0\nframe_start = 1\nframe_end = 1')
+    (w,) = shot_warnings(parse_shot_text(text, Path("/tmp/s/shot.toml")).cfg)
+    assert w.startswith("emitters[0].frame_end: the emitter's frames 1-1 cover no simulated time"), w
+    assert "frame 1 is the initial state; frames 2-4 are simulated" in w
+    shot = tmp_path / "shot.toml"
+    shot.write_text(text)
+    r = CliRunner().invoke(cli, ["validate", str(shot)])
+    assert r.exit_code == 0 and f"warning: {shot}: emitters[0].frame_end" in r.output, r.output
+    assert not shot_warnings(parse_shot_text(TINY_SHOT, Path("/tmp/s/shot.toml")).cfg)

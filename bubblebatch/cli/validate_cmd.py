@@ -25,6 +25,10 @@ def command(shot_file, overrides):
             click.echo(f"  {'run ' if e.runs else 'skip'}  {e.stage:<10} {e.why}")
         else:  # the bubble stage's force terms
             click.echo(f"    {'term' if e.runs else 'skip'}  {e.stage:<10} {e.why}")
+    from ..shot.estimate import shot_warnings
+
+    for w in shot_warnings(shot.cfg):
+        click.echo(f"warning: {shot_file}: {w}", err=True)
     if shot.cfg["targets"]:
         from ..control.report import target_lines
 

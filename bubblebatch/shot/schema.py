@@ -123,6 +123,8 @@ SECTIONS: tuple[Section, ...] = (
            lo=1e-6, hi=0.1),
         _k("min_particles", "int", 27, "", "a bubble has at least this many particles (smaller ones get smaller "
            "particles: adaptive SPH)", lo=1, hi=100_000),
+        _k("max_particles_per_bubble", "int", 20_000, "", "refuse a shot whose largest emitted bubble would pack "
+           "more particles than this", lo=1, hi=100_000_000),
         _k("pressure_k", "float", 500.0, "m^2/s^2", "pressure stiffness k of P = k rho, eq. (3)", lo=0, hi=1e6),
         _k("cohesion", "float", 1.0, "", "cohesion strength between air particles, relative to the pressure "
            "force at rest", lo=0, hi=1e3),

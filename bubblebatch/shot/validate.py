@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from . import estimate
 from .schema import REQUIRED, SECTION_BY_NAME, SECTIONS, Key, Section
 
 # Estimated peak bytes per water-grid cell once the water solver runs: the state (velocities, φ,
@@ -282,6 +283,59 @@ def _check_curve(where: str, c: dict, lo, hi, problems: list[str]) -> None:
         problems.append(f"{where}.points: point {out[0]} lies outside the domain {lo}..{hi} (got {_show(pts[out[0]])})")
 
 
+def _check_emitter_load(cfg: dict, ok, problems: list[str]) -> None:
+    """Bubbles that fit the domain, mesh emitters inside it, and what the emitters will make: particles
+    per bubble below bubbles.max_particles_per_bubble, and all of them (with the water grid) within
+    domain.memory_limit_gb (estimates: bubblebatch.shot.estimate)."""
+    dom, bub = cfg["domain"], cfg["bubbles"]
+    lo, hi = dom["min"], dom["max"]
+    side = min(b - a for a, b in zip(lo, hi))
+    sizes_ok = ok("bubbles.particle_radius", "bubbles.min_particles", "bubbles.max_particles_per_bubble")
+    total, biggest = 0, None
+    for i, e in enumerate(cfg["emitters"]):
+        where = f"emitters[{i}]"
+        if not ok(where, f"{where}.size", f"{where}.diameter_mm", f"{where}.diameter_max_mm", f"{where}.rate",
+                  f"{where}.frame_start", f"{where}.frame_end", "shot.fps"):
+            continue
+        if e["type"] == "mesh" and e["mesh"] and Path(e["mesh"]).is_file() and ok(f"{where}.mesh", f"{where}.type"):
+            from ..geometry.meshes import file_mesh_problem, load_mesh
+
+            if file_mesh_problem(e["mesh"]) is None:
+                a, b = (np.asarray(v, float) for v in load_mesh(e["mesh"]).bounds)
+                if not (_inside(a, lo, hi) and _inside(b, lo, hi)):
+                    problems.append(f"{where}.mesh: the mesh spans {np.round(a, 4).tolist()}..{np.round(b, 4).tolist()}"
+                                    f", outside the domain {lo}..{hi} (got {e['mesh']})")
+        d_mm, key = estimate.largest_diameter_mm(e)
+        if d_mm * 1e-3 > side:
+            problems.append(f"{where}.{key}: a {d_mm:g} mm bubble is larger than the domain, whose smallest side "
+                            f"is {side * 1e3:g} mm (got {d_mm:g})")
+            continue
+        if not sizes_ok:
+            continue
+        n = estimate.particles_per_bubble(d_mm * 1e-3, bub["particle_radius"], bub["min_particles"])
+        if n > bub["max_particles_per_bubble"]:
+            problems.append(f"{where}.{key}: a {d_mm:g} mm bubble packs about {n:,} particles of radius "
+                            f"{bub['particle_radius'] * 1e3:g} mm, above bubbles.max_particles_per_bubble = "
+                            f"{bub['max_particles_per_bubble']:,} (got {d_mm:g})")
+            continue
+        m = estimate.emitted_particles(cfg, e)
+        total += m
+        if m and (biggest is None or m > biggest[1]):
+            biggest = (i, m)
+    if biggest is None or not ok("domain.voxel_size", "domain.memory_limit_gb"):
+        return
+    cells = math.prod(max(1, math.ceil((b - a) / dom["voxel_size"])) for a, b in zip(lo, hi))
+    grid_gb = cells * BYTES_PER_CELL / 2**30
+    need_gb = grid_gb + total * estimate.BYTES_PER_PARTICLE / 2**30
+    if need_gb > dom["memory_limit_gb"] and grid_gb <= dom["memory_limit_gb"]:
+        i, _ = biggest
+        e = cfg["emitters"][i]
+        problems.append(f"emitters[{i}].rate: the emitters would make about {total:,} particles over frames "
+                        f"{cfg['shot']['frame_start'] + 1}-{cfg['shot']['frame_end']}, about {need_gb:.1f} GiB with "
+                        f"the water grid, above domain.memory_limit_gb = {dom['memory_limit_gb']:g} "
+                        f"(got {e['rate']:g})")
+
+
 def _check_relations(cfg: dict, shot_dir: Path, problems: list[str], bad: set[str]) -> None:
     """The checks between keys; each runs only when the values it reads passed their own checks (``bad``
     holds the ``section.key`` of those that did not, or a whole ``section[i]``)."""
@@ -379,6 +433,8 @@ def _check_relations(cfg: dict, shot_dir: Path, problems: list[str], bad: set[st
                 and e["diameter_max_mm"] < e["diameter_min_mm"]):
             problems.append(f"{where}.diameter_max_mm: must be ≥ diameter_min_mm = {e['diameter_min_mm']:g} "
                             f"(got {e['diameter_max_mm']:g})")
+    if box_ok and frames_ok:
+        _check_emitter_load(cfg, ok, problems)
     for i, t in enumerate(cfg["targets"]):
         where = f"targets[{i}]"
         if not ok(where):
