@@ -2,10 +2,40 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
+
+
+def _status_line(status: dict, frames: list[int]) -> str:
+    """The run's state in words, from what status.json holds (a partial or missing one included)."""
+    import os
+    import socket
+
+    state = status.get("state")
+    if not state:
+        seen = f"; frames {frames[0]}-{frames[-1]} are cached" if frames else ""
+        return f"  status: not recorded yet (the run was starting, or was killed before its first frame){seen}"
+    where = []
+    if status.get("frame") is not None:
+        span = (f" of {status['frame_start']}-{status['frame_end']}"
+                if status.get("frame_start") is not None and status.get("frame_end") is not None else "")
+        where.append(f"frame {status['frame']}{span}")
+    if status.get("particles") is not None:
+        where.append(f"{status['particles']} particles")
+    if status.get("updated"):
+        where.append(f"updated {status['updated']}")
+    line = f"  status: {state}" + (", " + ", ".join(where) if where else "")
+    if state == "running" and status.get("host") == socket.gethostname() and status.get("pid"):
+        try:
+            os.kill(int(status["pid"]), 0)
+        except ProcessLookupError:
+            line += f" (but its process {status['pid']} is gone: killed; `resume` continues it)"
+        except (PermissionError, ValueError):
+            pass
+    if status.get("reason"):
+        line += f"\n  reason: {status['reason']}"
+    return line
 
 
 def _run_lines(run: Path) -> list[str]:
@@ -16,24 +46,23 @@ def _run_lines(run: Path) -> list[str]:
     status = rundir.read_status(run)
     frames = cached_frames(run, info.get("shot_name", ""))
     lines = [f"run {run}: shot '{info.get('shot_name')}' from {info.get('shot_source')}",
-             f"  status: {status.get('state', 'unknown')}, frame {status.get('frame')} of "
-             f"{status.get('frame_start')}-{status.get('frame_end')}, {status.get('particles')} particles, "
-             f"updated {status.get('updated')}",
+             _status_line(status, frames),
              f"  cached frames: {f'{frames[0]}-{frames[-1]} ({len(frames)})' if frames else 'none'}"]
     cks = checkpoint.list_checkpoints(run / "checkpoints")
-    lines.append(f"  checkpoints: {', '.join(p.name for p in cks) if cks else 'none'}")
-    stats = run / "stats.jsonl"
-    if stats.exists():
-        recs = [json.loads(ln) for ln in stats.read_text().splitlines() if ln.strip()]
-        if recs:
-            wall = sum(r.get("wall_frame", 0.0) for r in recs)
-            lines.append(f"  stats: {len(recs)} frame(s), {sum(r['substeps'] for r in recs)} substeps, "
-                         f"{wall:.1f} s wall, last frame {recs[-1]['particles']} particles, "
-                         f"max speed {max(r['max_speed'] for r in recs):.3f} m/s")
-            if any("targets" in r or "curves" in r for r in recs):
-                from ..control.metrics import summary_lines
+    lines.append(f"  checkpoints: {', '.join(p.name for p in cks)}" if cks else
+                 "  checkpoints: none yet (`resume` runs the shot again from its first frame)")
+    recs = rundir.read_stats(run / "stats.jsonl")
+    if recs:
+        wall = sum(r.get("wall_frame", 0.0) for r in recs)
+        retried = [r["frame"] for r in recs if r.get("retries")]
+        lines.append(f"  stats: {len(recs)} frame(s), {sum(r.get('substeps', 0) for r in recs)} substeps, "
+                     f"{wall:.1f} s wall, last frame {recs[-1].get('particles')} particles, "
+                     f"max speed {max(r.get('max_speed', 0.0) for r in recs):.3f} m/s"
+                     + (f", frame(s) {', '.join(map(str, retried))} redone after diverging" if retried else ""))
+        if any("targets" in r or "curves" in r for r in recs):
+            from ..control.metrics import summary_lines
 
-                lines += [f"  {ln}" for ln in summary_lines(recs)]
+            lines += [f"  {ln}" for ln in summary_lines(recs)]
     for sub in ("vdb", "particles"):
         d = run / sub
         if d.is_dir():
