@@ -176,3 +176,13 @@ def test_unexpected_errors_exit_1_with_a_traceback_only_with_v(tiny_shot, tmp_pa
     assert r.exit_code == 1 and "kaboom" in r.output and "Traceback" not in r.output
     r = invoke("-v", "simulate", str(tiny_shot), "--out", str(tmp_path / "o"))
     assert r.exit_code == 1 and "Traceback" in r.output
+
+
+def test_every_exit_code_is_documented_in_the_readme():
+    from bubblebatch import errors
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    codes = {v for k, v in vars(errors).items() if k.startswith("EXIT_")}
+    assert codes == {0, 1, 2, 3, 4, 5}
+    for code in codes:
+        assert f"\n| {code} | " in readme, code
