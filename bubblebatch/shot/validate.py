@@ -331,7 +331,7 @@ def _check_emitter_load(cfg: dict, ok, problems: list[str]) -> None:
         i, _ = biggest
         e = cfg["emitters"][i]
         problems.append(f"emitters[{i}].rate: the emitters would make about {total:,} particles over frames "
-                        f"{cfg['shot']['frame_start'] + 1}-{cfg['shot']['frame_end']}, about {need_gb:.1f} GiB with "
+                        f"{cfg['shot']['frame_start'] + 1}-{cfg['shot']['frame_end']}, about {need_gb:.3g} GiB with "
                         f"the water grid, above domain.memory_limit_gb = {dom['memory_limit_gb']:g} "
                         f"(got {e['rate']:g})")
 

@@ -584,5 +584,6 @@ def initial_phi(
         # edges and corners, which redistancing would round); farther out, and inside overlaps beyond
         # that, redistanced
         near = np.abs(phi) < MESH_EXACT_CELLS * float(dx)
-        phi = np.where(near, phi, redistance(phi, dx))
+        far = redistance(phi, dx)  # +-inf where no surface crosses the grid: the shapes' values stay
+        phi = np.where(near | ~np.isfinite(far), phi, far)
     return np.ascontiguousarray(phi)

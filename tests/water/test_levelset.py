@@ -296,3 +296,15 @@ def test_closest_point_pass_matches_a_cell_by_cell_reference():
         _carry_rows(rows, free, d0, cp0, n0, moved0, *got)
         for g, w in zip(got, want):
             np.testing.assert_array_equal(g, w)
+
+
+def test_initial_phi_of_a_union_with_no_surface_inside_the_grid_stays_finite():
+    """Water above every cell centre (the fill's surface in the top half-cell) and a sphere inside it:
+    redistancing finds no surface to measure from, and the shapes' own distances stand."""
+    from bubblebatch.water.levelset import initial_phi
+
+    dx = 0.01
+    phi = initial_phi((3, 15, 10), (0.0, 0.0, 0.0), dx, 1, fill_level=0.148,
+                      spheres=[((0.015, 0.07, 0.05), 0.006)])
+    assert np.isfinite(phi).all() and (phi < 0).all()
+    assert phi.max() == pytest.approx(0.145 - 0.148)
