@@ -210,3 +210,13 @@ def test_an_emitter_window_on_the_initial_frame_only_is_a_warning(tmp_path):
     r = CliRunner().invoke(cli, ["validate", str(shot)])
     assert r.exit_code == 0 and f"warning: {shot}: emitters[0].frame_end" in r.output, r.output
     assert not shot_warnings(parse_shot_text(TINY_SHOT, Path("/tmp/s/shot.toml")).cfg)
+
+
+def test_a_grid_solve_without_water_is_refused():
+    """dynamics = "on", or two-way coupling, runs the grid water: it needs water to start from."""
+    (p,) = problems('[water]\ndynamics = "on"\n')
+    assert p.endswith("water.dynamics: the grid solve needs water: give water.fill_level, boxes, spheres or "
+                      "meshes (got 'on')"), p
+    (p,) = problems('[bubbles]\ntwo_way = true\n[[emitters]]\nposition = [0.1, 0.1, 0.1]\n')
+    assert "bubbles.two_way: the grid water it couples the bubbles to needs water" in p, p
+    parse_shot_text('[water]\ndynamics = "off"\n[bubbles]\ntwo_way = true\n', Path("/tmp/s/shot.toml"))

@@ -374,6 +374,16 @@ def _check_relations(cfg: dict, shot_dir: Path, problems: list[str], bad: set[st
     if ok("water.air_density", "water.density") and w["air_density"] >= w["density"]:
         problems.append(f"water.air_density: must be below water.density = {w['density']:g} "
                         f"(got {w['air_density']:g})")
+    shapes = ("fill_level", "boxes", "spheres", "meshes")
+    if ok(*(f"water.{k}" for k in shapes), "water.dynamics", "bubbles.two_way", "emitters") and not (
+            w["fill_level"] is not None or w["boxes"] or w["spheres"] or w["meshes"]):
+        emitting = any(isinstance(e.get("rate"), float) and e["rate"] > 0 for e in cfg["emitters"])
+        if w["dynamics"] == "on":
+            problems.append("water.dynamics: the grid solve needs water: give water.fill_level, boxes, spheres "
+                            "or meshes (got 'on')")
+        elif w["dynamics"] == "auto" and cfg["bubbles"]["two_way"] and emitting:
+            problems.append("bubbles.two_way: the grid water it couples the bubbles to needs water: give "
+                            "water.fill_level, boxes, spheres or meshes, or water.dynamics = \"off\" (got true)")
     for key in ("meshes", "colliders"):
         if not ok(f"water.{key}"):
             continue
