@@ -5,7 +5,7 @@ STAMP  := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.bench-installed
 PYTEST := $(PY) -m pytest
 
-.PHONY: setup demo test test-slow bench clean reference
+.PHONY: setup demo test test-slow bench stress clean reference
 
 $(STAMP): pyproject.toml constraints.txt scripts/setup_env.sh
 	@bash scripts/setup_env.sh
@@ -28,6 +28,12 @@ $(BENCH_STAMP): $(STAMP) pyproject.toml constraints.txt
 
 bench: $(BENCH_STAMP)
 	$(PY) -m bench
+
+# Random shots from the whole schema, a few frames each, as separate processes (never part of `make test`):
+# `make stress STRESS_SHOTS=50` for fewer.
+STRESS_SHOTS ?= 200
+stress: $(STAMP)
+	$(PY) -m bench.stress --shots $(STRESS_SHOTS)
 
 clean:
 	rm -rf runs .pytest_cache
