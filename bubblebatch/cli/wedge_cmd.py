@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from ..errors import EXIT_FAILED
+
 from .options import fanout_workers, scheduler_option, set_option, workers_option
 
 
@@ -50,4 +52,4 @@ def command(ctx, shot_file, varies, zipped, out_dir, overwrite, threads, workers
     click.echo(f"wedge.json: {plan.out_dir / 'wedge.json'}")
     if failed:
         click.echo(f"error: {len(failed)} variant(s) not finished: {', '.join(e['name'] for e in failed)}", err=True)
-        ctx.exit(1)
+        ctx.exit(EXIT_FAILED)
