@@ -103,11 +103,12 @@ def test_info_on_a_folder_with_only_the_run_files_speaks_in_words(tiny_shot, tmp
 COLLAPSING = ["--set", "water.gravity=100", "--set", "bubbles.added_mass=0", "--set", "solver.max_speed=1e6"]
 
 
-def test_the_collapsing_shot_stops_within_a_second_of_simulation_on_its_speed(tiny_shot, tmp_path, substep_counter):
+def test_the_collapsing_shot_stops_within_a_second_of_simulation(tiny_shot, tmp_path, substep_counter):
+    # with the default bounds: its speed or its time step, whichever gives first
     r = invoke("simulate", str(tiny_shot), "--out", str(tmp_path / "col"), *COLLAPSING[:4])
-    assert r.exit_code == EXIT_FAILED, r.output
+    assert r.exit_code in (EXIT_FAILED, EXIT_GUARD), r.output
     (line,) = error_lines(r)
-    assert "above solver.max_speed = 10 m/s (the bubbles stage)" in line, line
+    assert "the bubbles stage" in line and ("solver.max_speed" in line or "solver.min_dt" in line), line
     assert substep_counter["n"] < 3 * 2000
 
 
@@ -227,16 +228,19 @@ def test_a_frame_that_stays_nan_fails_after_its_retries_with_the_last_good_frame
 
 
 def test_cohesion_1000_trips_the_speed_bound(tiny_shot, tmp_path):
+    from bubblebatch.sim.guard import fastest_bubble
+
     out = tmp_path / "fast"
     r = invoke("simulate", str(tiny_shot), "--out", str(out), "--set", "bubbles.cohesion=1000")
     assert r.exit_code == EXIT_FAILED, r.output
     (line,) = error_lines(r)
-    assert "above solver.max_speed = 10 m/s (the bubbles stage), after 2 retries" in line, line
+    assert "solver.max_speed = 10 m/s (the bubbles stage), after 2 retries" in line, line
     assert [ln for ln in r.output.splitlines() if "redoing it from frame" in ln]
     for f in (out / "cache").glob("*.h5"):
         d = read_frame(f)
         assert np.isfinite(d.particles.v).all()
-        assert (np.linalg.norm(d.particles.v, axis=1) <= 10.0).all()
+        assert fastest_bubble(d.particles.bubble, d.particles.v, d.particles.volume, 8) <= 10.0
+        assert (np.linalg.norm(d.particles.v, axis=1) <= 5 * 10.0).all()
 
 
 # -- refused writes ----------------------------------------------------------------------------------------
@@ -394,3 +398,29 @@ def test_a_retry_beside_the_grid_water_restores_its_arrays_and_resumes_bit_for_b
     a, b = newest_checkpoint_state(straight), newest_checkpoint_state(split)
     assert a.water and all(np.array_equal(a.water[k], b.water[k]) for k in a.water)
     assert checkpoint.state_digest(a) == checkpoint.state_digest(b)
+
+
+def test_the_speed_bound_is_on_bubbles_and_a_lone_flung_particle_passes_below_five_times_it():
+    from bubblebatch.model.particles import AirParticles
+    from bubblebatch.model.state import Clock, SimState
+    from bubblebatch.sim.guard import FrameDiverged, SubstepGuard, fastest_bubble
+
+    n = 28  # a bubble of 27 particles at 3 m/s, one particle of its own (id 1) flung out
+    v = np.zeros((n, 3))
+    v[:27, 1] = 3.0
+    bubble = np.zeros(n, np.int64)
+    bubble[27] = 1
+    p = AirParticles({"x": np.random.default_rng(0).random((n, 3)), "v": v, "radius": np.full(n, 5e-4),
+                      "volume": np.full(n, 1e-9), "pid": np.arange(n), "bubble": bubble, "birth": np.zeros(n)})
+    state = SimState(Clock(1, 0.0), p, next_pid=n, next_bubble=2)
+    guard = SubstepGuard({"max_substeps": 10, "min_dt": 0.0, "on_substep_limit": "stop", "max_speed": 10.0}, 27)
+    p.v[27] = [0.0, 40.0, 0.0]                       # spray: under 5 x 10 m/s
+    guard.check_particles(state)
+    p.v[27] = [0.0, 51.0, 0.0]                       # past the spray bound
+    with pytest.raises(FrameDiverged, match="an air particle moves at 51 m/s"):
+        guard.check_particles(state)
+    p.v[27] = 0.0
+    p.v[:27, 1] = np.linspace(8.0, 16.0, 27)         # the bubble's own mean: 12 m/s
+    assert fastest_bubble(p.bubble, p.v, p.volume, 8) == pytest.approx(12.0)
+    with pytest.raises(FrameDiverged, match="a bubble moves at 12 m/s"):
+        guard.check_particles(state)

@@ -105,8 +105,9 @@ SECTIONS: tuple[Section, ...] = (
         _k("on_substep_limit", "str", "stop", "", "what the substep guard does when a frame passes max_substeps "
            "or dt falls below min_dt: stop the run (checkpointing the last good frame) or only warn in the log "
            "and stats", choices=("stop", "warn")),
-        _k("max_speed", "float", 10.0, "m/s", "physical bound on any air particle's or the water's speed: a frame "
-           "that passes it, or turns NaN/Inf, is redone with the CFL numbers halved", lo=0, lo_open=True, hi=1e6),
+        _k("max_speed", "float", 10.0, "m/s", "physical bound on a bubble's or the water's speed (a lone particle or "
+           "a fragment of under 8 particles may reach 5 times it): a frame that passes it, or turns NaN/Inf, is "
+           "redone with the CFL numbers halved", lo=0, lo_open=True, hi=1e6),
         _k("retries", "int", 2, "", "times a diverged frame is redone (each with the CFL numbers halved again) "
            "before the run stops as failed", lo=0, hi=20),
         _k("min_substeps", "int", 1, "", "substeps every frame takes at least", lo=1, hi=10_000),

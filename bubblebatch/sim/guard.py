@@ -4,9 +4,12 @@ Guard: a frame whose substeps (the loop's, or a stage's own inner ones) pass sol
 whose stability limit falls below solver.min_dt, stops the run (GuardStopped, naming the stage whose
 limit was the smallest), or with solver.on_substep_limit = "warn" is only reported, once a frame.
 
-Divergence: an air particle or the water faster than solver.max_speed, or NaN/Inf anywhere, raises
-FrameDiverged; the loop then restores the last good frame and redoes it with the stages' stability
-limits scaled by ``dt_scale`` = 1/2 per retry (which halves every CFL number alike).
+Divergence: a bubble (the volume-weighted velocity of the particles sharing its id) or the water faster
+than solver.max_speed, a lone particle or a fragment of fewer than SPRAY_PARTICLES particles faster than
+SPRAY_FACTOR times it, or NaN/Inf anywhere, raises FrameDiverged (single SPH particles flung out where a
+bubble bursts or merges pass the bound for a few substeps without the run diverging). The loop then
+restores the last good frame and redoes it with the stages' stability limits scaled by ``dt_scale``
+= 1/2 per retry (which halves every CFL number alike).
 """
 
 from __future__ import annotations
@@ -31,14 +34,32 @@ class FrameDiverged(Exception):
         self.frame, self.stage, self.what = frame, stage, what
 
 
+SPRAY_PARTICLES = 8   # a bubble of fewer particles is a fragment, held to the spray bound
+SPRAY_FACTOR = 5.0    # the spray bound: this many times solver.max_speed
+
+
+def fastest_bubble(bubble: np.ndarray, v: np.ndarray, volume: np.ndarray, min_count: int) -> float:
+    """The largest speed (m/s) of the volume-weighted velocity of the particles sharing a bubble id, over
+    the bubbles of at least ``min_count`` particles (0 if none)."""
+    ids, inv, count = np.unique(bubble, return_inverse=True, return_counts=True)
+    vol = np.bincount(inv, weights=volume, minlength=len(ids))
+    mom = np.stack([np.bincount(inv, weights=volume * v[:, a], minlength=len(ids)) for a in range(3)], 1)
+    speed = np.sqrt(np.einsum("ij,ij->i", mom, mom)) / np.where(vol > 0, vol, 1.0)
+    big = count >= min_count
+    return float(speed[big].max()) if big.any() else 0.0
+
+
 class SubstepGuard(StepControl):
     """Counts a frame's substeps, floors its stability limit and bounds its speeds (solver section)."""
 
-    def __init__(self, solver: dict):
+    def __init__(self, solver: dict, min_particles: int = 1):
+        """``min_particles``: bubbles.min_particles; fragments smaller than it (and than SPRAY_PARTICLES)
+        are held to the spray bound only."""
         self.max_substeps = solver["max_substeps"]
         self.min_dt = solver["min_dt"]
         self.stops = solver["on_substep_limit"] == "stop"
         self.max_speed = solver["max_speed"]
+        self.spray_particles = min(SPRAY_PARTICLES, min_particles)
         self.start_frame(0, 1.0)
 
     def start_frame(self, frame: int, dt_scale: float) -> None:
@@ -85,9 +106,14 @@ class SubstepGuard(StepControl):
         s2 = float(np.einsum("ij,ij->i", p.v, p.v).max())
         if not math.isfinite(s2) or not np.isfinite(p.x).all():
             raise FrameDiverged(self.frame, "bubbles", "air particle positions or velocities became NaN/Inf")
-        if s2 > self.max_speed ** 2:
+        if s2 > (SPRAY_FACTOR * self.max_speed) ** 2:
             raise FrameDiverged(self.frame, "bubbles", f"an air particle moves at {math.sqrt(s2):.3g} m/s, above "
-                                                      f"solver.max_speed = {self.max_speed:g} m/s")
+                                                      f"{SPRAY_FACTOR:g} x solver.max_speed = {self.max_speed:g} m/s")
+        if s2 > self.max_speed ** 2:  # only then can a bubble be that fast
+            speed = fastest_bubble(p.bubble, p.v, p.volume, self.spray_particles)
+            if speed > self.max_speed:
+                raise FrameDiverged(self.frame, "bubbles", f"a bubble moves at {speed:.3g} m/s, above "
+                                                          f"solver.max_speed = {self.max_speed:g} m/s")
 
     def check_substep(self, state: SimState, stages) -> None:
         """After each substep of the loop: the particles, and the speed of every stage that bounds one."""

@@ -82,7 +82,7 @@ class Simulation:
         self.cfg = shot.cfg
         self.run_dir = Path(run_dir)
         self.plan = stage_plan(self.cfg)
-        self.guard = SubstepGuard(self.cfg["solver"])
+        self.guard = SubstepGuard(self.cfg["solver"], self.cfg["bubbles"]["min_particles"])
         self._build(state)
         self.good = good if good is not None else self._snapshot()  # the last good frame, kept in memory
         self.progress = progress or Progress(enabled=False)
