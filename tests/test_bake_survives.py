@@ -239,7 +239,7 @@ def test_cohesion_1000_trips_the_speed_bound(tiny_shot, tmp_path):
     for f in (out / "cache").glob("*.h5"):
         d = read_frame(f)
         assert np.isfinite(d.particles.v).all()
-        assert fastest_bubble(d.particles.bubble, d.particles.v, d.particles.volume, 8) <= 10.0
+        assert fastest_bubble(d.particles, 8) <= 10.0
         assert (np.linalg.norm(d.particles.v, axis=1) <= 5 * 10.0).all()
 
 
@@ -421,6 +421,6 @@ def test_the_speed_bound_is_on_bubbles_and_a_lone_flung_particle_passes_below_fi
         guard.check_particles(state)
     p.v[27] = 0.0
     p.v[:27, 1] = np.linspace(8.0, 16.0, 27)         # the bubble's own mean: 12 m/s
-    assert fastest_bubble(p.bubble, p.v, p.volume, 8) == pytest.approx(12.0)
+    assert fastest_bubble(p, 8) == pytest.approx(12.0)
     with pytest.raises(FrameDiverged, match="a bubble moves at 12 m/s"):
         guard.check_particles(state)

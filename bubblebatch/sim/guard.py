@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from ..bubbles import clusters
 from ..errors import GuardStopped
 from ..model.stage import BoundsSpeed, ChecksFinite, StepControl
 from ..model.state import SimState
@@ -38,15 +39,13 @@ SPRAY_PARTICLES = 8   # a bubble of fewer particles is a fragment, held to the s
 SPRAY_FACTOR = 5.0    # the spray bound: this many times solver.max_speed
 
 
-def fastest_bubble(bubble: np.ndarray, v: np.ndarray, volume: np.ndarray, min_count: int) -> float:
-    """The largest speed (m/s) of the volume-weighted velocity of the particles sharing a bubble id, over
-    the bubbles of at least ``min_count`` particles (0 if none)."""
-    ids, inv, count = np.unique(bubble, return_inverse=True, return_counts=True)
-    vol = np.bincount(inv, weights=volume, minlength=len(ids))
-    mom = np.stack([np.bincount(inv, weights=volume * v[:, a], minlength=len(ids)) for a in range(3)], 1)
-    speed = np.sqrt(np.einsum("ij,ij->i", mom, mom)) / np.where(vol > 0, vol, 1.0)
-    big = count >= min_count
-    return float(speed[big].max()) if big.any() else 0.0
+def fastest_bubble(p, min_count: int) -> float:
+    """The largest speed (m/s) of a bubble's volume-weighted velocity (its particles grouped by bubble id,
+    ``clusters.moments``), over the bubbles of at least ``min_count`` particles (0 if none)."""
+    ids, inv = np.unique(p.bubble, return_inverse=True)
+    m = clusters.moments(inv, len(ids), p.x, p.v, p.volume)
+    big = m.count >= min_count
+    return float(np.sqrt(np.einsum("ij,ij->i", m.velocity, m.velocity))[big].max()) if big.any() else 0.0
 
 
 class SubstepGuard(StepControl):
@@ -110,7 +109,7 @@ class SubstepGuard(StepControl):
             raise FrameDiverged(self.frame, "bubbles", f"an air particle moves at {math.sqrt(s2):.3g} m/s, above "
                                                       f"{SPRAY_FACTOR:g} x solver.max_speed = {self.max_speed:g} m/s")
         if s2 > self.max_speed ** 2:  # only then can a bubble be that fast
-            speed = fastest_bubble(p.bubble, p.v, p.volume, self.spray_particles)
+            speed = fastest_bubble(p, self.spray_particles)
             if speed > self.max_speed:
                 raise FrameDiverged(self.frame, "bubbles", f"a bubble moves at {speed:.3g} m/s, above "
                                                           f"solver.max_speed = {self.max_speed:g} m/s")
