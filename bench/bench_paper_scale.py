@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bubblebatch.bubbles import clusters, sph
+from bubblebatch.bubbles import clusters
 from bubblebatch.bubbles.neighbours import find_neighbours
 from bubblebatch.io import rundir
 from bubblebatch.shot.load import parse_shot_text
@@ -78,9 +78,8 @@ def bubble_figures(state, cfg: dict, d_mm: float = 4.0) -> dict:
     and the air's mean SPH density over its rest density (1 = the air keeps its volume)."""
     p = state.particles
     support = 4 * p.radius
-    nb = find_neighbours(p.x, support)
-    mass = cfg["water"]["air_density"] * p.volume
-    rho = sph.density(p.x, mass, support, nb.offsets, nb.indices)
+    nb = find_neighbours(p.x, support, mass=cfg["water"]["air_density"] * p.volume)  # and the density
+    rho = nb.density
     comp, nc = clusters.connected_components(p.x, support, nb.offsets, nb.indices, clusters.LINK_FRACTION)
     m = clusters.moments(comp, nc, p.x, p.v, p.volume)
     axes, _ = clusters.principal_axes(comp, nc, p.x, p.volume, m.centre)
