@@ -66,10 +66,11 @@ checkpoint_every = 1000
 # Time-step settings compared with the default (overrides of the solver and bubble keys).
 VARIANTS = {
     "default": [],
-    "cfl_1": ["solver.cfl=1.0"],
-    "force_cfl_0.5": ["solver.force_cfl=0.5"],
-    "cfl_1+force_0.5": ["solver.cfl=1.0", "solver.force_cfl=0.5"],
     "cfl_1+force_1": ["solver.cfl=1.0", "solver.force_cfl=1.0"],
+    "implicit": ["bubbles.pressure=implicit"],
+    "implicit+force_1": ["bubbles.pressure=implicit", "solver.force_cfl=1.0"],
+    "implicit+cfl_1+force_1": ["bubbles.pressure=implicit", "solver.cfl=1.0", "solver.force_cfl=1.0"],
+    "implicit+cfl_2+force_1": ["bubbles.pressure=implicit", "solver.cfl=2.0", "solver.force_cfl=1.0"],
 }
 
 
@@ -115,6 +116,7 @@ def run_variant(overrides: list[str], frames: int) -> dict:
             "frame_s": statistics.median(r["wall_frame"] for r in late),
             "substeps_per_frame": statistics.median(r["bubble_substeps"] for r in late),
             "dt_min_ms": 1e3 * min(r["dt_min"] for r in late),
+            "pressure_iterations": statistics.median(r.get("pressure_iterations_mean", 0.0) for r in late),
             "substep_ms": {k: round(1e3 * v / max(sub, 1), 3) for k, v in sorted(phases.items())}}
 
 
@@ -125,15 +127,16 @@ def main(argv=None):
     args = ap.parse_args(argv if argv is not None else [])
     OUT.mkdir(exist_ok=True)
     print(f"paper-scale still water: {args.frames} frames at 24 fps (medians over the second half)")
-    print("  variant            particles  bubbles  frame s  frames/s  substeps/frame  dt_min ms  rise m/s  aspect  rho/rho0")
+    print("  variant                        particles  bubbles  frame s  frames/s  substeps/frame  dt_min ms  rise m/s  aspect  rho/rho0")
     rows = []
     for name in args.variants.split(","):
         r = run_variant(VARIANTS[name], args.frames)
         r["variant"] = name
         rows.append(r)
-        print(f"  {name:18s} {r['particles']:9d}  {r['whole_bubbles']:7d}  {r['frame_s']:7.3f}  {1 / r['frame_s']:8.2f}"
+        print(f"  {name:30s} {r['particles']:9d}  {r['whole_bubbles']:7d}  {r['frame_s']:7.3f}  {1 / r['frame_s']:8.2f}"
               f"  {r['substeps_per_frame']:14.0f}  {r['dt_min_ms']:9.3f}  {r['rise_m_s']:8.4f}  {r['aspect']:6.3f}  {r['density_ratio']:8.3f}")
-        print(f"  {'':18s} per substep, ms: {r['substep_ms']}")
+        print(f"  {'':30s} per substep, ms: {r['substep_ms']}; implicit pressure iterations "
+              f"{r['pressure_iterations']:.1f}")
     (OUT / "paper_scale.json").write_text(json.dumps(rows, indent=2))
     print(f"written {OUT / 'paper_scale.json'}")
 

@@ -34,6 +34,12 @@ def density(x, mass, support, offsets, indices):
     return rho
 
 
+@kernel(inline=True)
+def cohesion_scale(cohesion, k, rho_rest):
+    """cohesion * 2 k rho_rest * 12/pi, the cohesion force scale of ``pressure_cohesion_force``, N m^4/m^6."""
+    return cohesion * 2.0 * k * rho_rest * 12.0 / math.pi
+
+
 @kernel(parallel="auto")
 def pressure_cohesion_force(x, mass, rho, support, offsets, indices, k, cohesion, rho_rest):
     """Eq. (3) of Kim et al. 2012 plus a pairwise cohesion pull; returns (n, 3) forces in N.
@@ -47,7 +53,7 @@ def pressure_cohesion_force(x, mass, rho, support, offsets, indices, k, cohesion
     f = np.zeros((n, 3))
     # 12/pi = |dW/dr| H^4 at r = H/2 (one packing spacing): cohesion = 1 balances the pressure pull of a
     # pair at rest spacing, so a packed bubble is near equilibrium.
-    c_scale = cohesion * 2.0 * k * rho_rest * 12.0 / math.pi
+    c_scale = cohesion_scale(cohesion, k, rho_rest)
     for i in prange(n):
         vi = mass[i] / rho[i]
         pi = k * rho[i]

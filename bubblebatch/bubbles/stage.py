@@ -5,8 +5,10 @@ prepare (a pure function of the state and the time, so a resumed run takes the s
     -> every planned force term: pressure eq. (3) + cohesion, drag eqs. (7)-(8), buoyancy, vorticity
     confinement, target and curve control -> accelerations
 step(dt):
-    apply the new bubble ids -> integrate (symplectic Euler) -> viscosity -> walls and colliders ->
-    the terms' own state -> burst bubbles whose centre left the water -> emit the bubbles owed over dt
+    apply the new bubble ids -> integrate (symplectic Euler; with bubbles.pressure = "implicit" the pressure
+    and cohesion by linearised backward Euler, bubblebatch.bubbles.implicit_pressure) -> viscosity ->
+    walls and colliders -> the terms' own state -> burst bubbles whose centre left the water -> emit the
+    bubbles owed over dt
 
 Inertia: a bubble accelerates the water around it, so each particle's inertia is
 (rho_air + C_m rho_water) V_i with the added-mass coefficient C_m (0.5 for a sphere); without it an air
@@ -39,6 +41,7 @@ class _Prepared:
     relabel: clusters.Relabel
     ctx: ForceContext | None
     reaction: DragReaction
+    f_internal: np.ndarray | None = None  # implicit pressure: the eq. (3) + cohesion force, not in accel
 
 
 @dataclass
@@ -86,6 +89,11 @@ class BubbleStage:
         self._frame = _FrameCounters()
         self.bubble_count = 0
         self._nbr_capacity = neighbours.DEFAULT_CAPACITY  # row capacity of the next neighbour search
+        self.pressure_step = None
+        if self.b["pressure"] == "implicit":
+            from .implicit_pressure import ImplicitPressureStep  # compiled only for a shot that uses it
+
+            self.pressure_step = ImplicitPressureStep(cfg)
 
     # -- prepare: forces from the current state ---------------------------------------------------------
     def prepare(self, state: SimState, t: float | None = None) -> None:
@@ -115,11 +123,16 @@ class BubbleStage:
                            radius=p.radius, volume=p.volume, mass=mass, inertia=inertia, support=support,
                            nbrs=nbrs, rho=rho, comp=comp, nc=nc, bubble=rel.bubble, bubble_ids=rel.comp_ids,
                            moments=mom, u_centre=self.water.velocity_at(mom.centre))
+        implicit = self.pressure_step is not None
         force = np.zeros((n, 3))
-        accel = np.zeros((n, 3))
+        f_internal = None
         for term in self.terms:  # forces summed in the plan's order, then divided by the inertia
             if term.kind == "force":
-                force += term.evaluate(ctx)
+                f = term.evaluate(ctx)
+                if implicit and term.name == "pressure":
+                    f_internal = f  # integrated implicitly in step(); the others stay explicit
+                else:
+                    force += f
                 t0 = fc.clock(term.name, t0)
         accel = force / inertia[:, None]
         for term in self.terms:
@@ -127,7 +140,7 @@ class BubbleStage:
                 accel += term.evaluate(ctx)
                 t0 = fc.clock(term.name, t0)
         reaction = next((tm.reaction for tm in self.terms if tm.name == "drag"), DragReaction())
-        self._prep = _Prepared(n, t, accel, rel, ctx, reaction)
+        self._prep = _Prepared(n, t, accel, rel, ctx, reaction, f_internal)
 
     def _prepared(self, state: SimState, t: float | None = None) -> _Prepared:
         t = state.clock.time if t is None else t
@@ -145,6 +158,8 @@ class BubbleStage:
         return math.inf if self.subcycle else self._dt_limit(state)
 
     def _dt_limit(self, state: SimState, t: float | None = None) -> float:
+        """dt <= cfl r_min / |v|max and force_cfl sqrt(r_min / |a|max), with a the explicit accelerations (with
+        the implicit pressure, those of every term but the pressure and cohesion)."""
         p = state.particles
         if len(p) == 0:
             return math.inf
@@ -186,7 +201,10 @@ class BubbleStage:
             state.next_bubble = rel.next_bubble
             fc.merges += rel.merges
             fc.splits += rel.splits
-            p.v[:] += dt * prep.accel
+            if prep.f_internal is None:
+                p.v[:] += dt * prep.accel
+            else:
+                p.v[:] += self.pressure_step.velocity_change(prep.ctx, prep.f_internal, prep.accel, dt)
             visc = self.b["viscosity"]
             if visc > 0:
                 c = prep.ctx
@@ -267,4 +285,6 @@ class BubbleStage:
                "burst_particles": f.burst_particles, "wall": f.wall}
         for term in self.terms:
             out.update(term.frame_stats(state))
+        if self.pressure_step is not None:
+            out.update(self.pressure_step.frame_stats())
         return out

@@ -113,7 +113,9 @@ SECTIONS: tuple[Section, ...] = (
         _k("min_substeps", "int", 1, "", "substeps every frame takes at least", lo=1, hi=10_000),
         _k("water_cfl", "float", 1.0, "", "CFL number of the water grid: a water face moves at most this many "
            "cells a substep", lo=0, lo_open=True, hi=4),
-        _k("force_cfl", "float", 0.25, "", "substep limit from forces: dt ≤ force_cfl·sqrt(r/|a|max)",
+        _k("force_cfl", "float", 0.25, "", "substep limit from forces: dt ≤ force_cfl·sqrt(r/|a|max), a the bubbles' "
+           "explicit accelerations (with bubbles.pressure = \"implicit\", those of every term but the pressure and "
+           "cohesion)",
            lo=0, lo_open=True, hi=2),
         _k("pressure_tolerance", "float", 1e-6, "", "relative residual at which the water pressure solve stops",
            lo=1e-14, hi=0.1),
@@ -127,6 +129,13 @@ SECTIONS: tuple[Section, ...] = (
         _k("max_particles_per_bubble", "int", 20_000, "", "refuse a shot whose largest emitted bubble would pack "
            "more particles than this", lo=1, hi=100_000_000),
         _k("pressure_k", "float", 500.0, "m^2/s^2", "pressure stiffness k of P = k rho, eq. (3)", lo=0, hi=1e6),
+        _k("pressure", "str", "paper", "", "time integration of the eq. (3) pressure: the paper's explicit force, or "
+           "implicit (pressure and cohesion by linearised backward Euler, solved by conjugate gradients), stable at "
+           "substeps many times the explicit limit", choices=("paper", "implicit")),
+        _k("implicit_tolerance", "float", 1e-2, "", "implicit pressure: the conjugate-gradient solve stops when its "
+           "residual falls to this fraction of the explicit update's", lo=1e-12, hi=1),
+        _k("implicit_max_iterations", "int", 50, "", "implicit pressure: conjugate-gradient iterations a substep may "
+           "take", lo=1, hi=10_000),
         _k("cohesion", "float", 1.0, "", "cohesion strength between air particles, relative to the pressure "
            "force at rest", lo=0, hi=1e3),
         _k("viscosity", "float", 400.0, "1/s", "SPH viscosity: rate at which neighbouring air particles' velocities "

@@ -17,7 +17,8 @@ def _why(cfg: dict) -> dict[str, tuple[bool, str]]:
     b, w = cfg["bubbles"], cfg["water"]
     targets, curves = cfg["targets"], cfg["curves"]
     return {
-        "pressure": (True, f"SPH pressure eq. (3), k = {b['pressure_k']:g} m^2/s^2, cohesion {b['cohesion']:g}"),
+        "pressure": (True, f"SPH pressure eq. (3), k = {b['pressure_k']:g} m^2/s^2, cohesion {b['cohesion']:g}, "
+                     + ("explicit" if b["pressure"] == "paper" else "implicit (linearised backward Euler)")),
         "drag": (True, f"{b['drag']} drag eqs. (7)-(8) on the {b['drag_distribution'].replace('_', ' ')}"),
         "buoyancy": (w["gravity"] > 0, f"buoyancy, g = {w['gravity']:g} m/s^2" if w["gravity"] > 0
                      else "water.gravity = 0"),
