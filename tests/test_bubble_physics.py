@@ -66,11 +66,13 @@ def test_a_calibrated_bubble_rises_at_the_measured_terminal_velocity(d_mm):
 
 
 def test_upper_surface_drag_makes_an_ellipsoid_aligned_with_the_velocity_and_omni_drag_does_not():
-    state, stage = bubbles_at([[0, 0.02, 0]], [8.0])
+    # the paper's model: the shape comes from the drag alone (bubbles.shape = "paper")
+    state, stage = bubbles_at([[0, 0.02, 0]], [8.0], ['bubbles.shape="paper"'])
     advance(state, stage, 0.3)
     nc, share, vel, aspect, angle = shape(state)
     assert share > 0.95 and aspect <= 0.85 and angle <= 15.0, (nc, share, aspect, angle)
-    state, stage = bubbles_at([[0, 0.02, 0]], [8.0], ["bubbles.drag_distribution=\"all_particles\""])
+    state, stage = bubbles_at([[0, 0.02, 0]], [8.0], ['bubbles.shape="paper"',
+                                                      "bubbles.drag_distribution=\"all_particles\""])
     advance(state, stage, 0.3)
     _, _, _, aspect_omni, _ = shape(state)
     assert aspect_omni > aspect + 0.2, (aspect, aspect_omni)

@@ -138,6 +138,15 @@ SECTIONS: tuple[Section, ...] = (
         _k("drag_distribution", "str", "upper_surface", "", "which particles feel the drag: the paper's upper "
            "surface (eq. 8) or every particle alike (Hong et al. 2008)", choices=("upper_surface", "all_particles")),
         _k("drag_eta", "float", 4.0e9, "kg/(m^5 s)", "eta of eq. (8), used when drag = \"paper\"", lo=0, hi=1e15),
+        _k("shape", "str", "wellek", "", "bubble shape: \"paper\" = what the SPH packing and the drag give (bubbles "
+           "under ~6 mm come out too flat); \"wellek\" = each bubble shape-matched (Müller et al. 2005) to the Wellek "
+           "et al. (1966) ellipsoid, aspect 1/(1 + 0.163 Eo^0.757), short axis along its velocity through the water "
+           "(bubbles up to Eo = 40, 17 mm in water)", choices=("paper", "wellek")),
+        _k("shape_stiffness", "float", 4.0, "", "shape = \"wellek\": the shape spring's frequency as a multiple of "
+           "Lamb's n = 2 oscillation frequency sqrt(12 sigma / (rho_w R^3)) of the bubble", lo=0, lo_open=True,
+           hi=100),
+        _k("shape_damping", "float", 0.5, "", "shape = \"wellek\": damping ratio of the shape spring (1: critical)",
+           lo=0, hi=10),
         _k("added_mass", "float", 0.5, "", "added-mass coefficient: a bubble accelerates water of this fraction of "
            "its volume (0.5 for a sphere)", lo=0, hi=10),
         _k("burst", "bool", True, "", "remove a bubble when its centre reaches the water surface"),

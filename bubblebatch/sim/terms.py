@@ -10,17 +10,21 @@ from __future__ import annotations
 
 from ..bubbles.forces import ForceTerm
 
-TERM_ORDER = ("pressure", "drag", "buoyancy", "vorticity", "targets", "curves")
+TERM_ORDER = ("pressure", "drag", "buoyancy", "shape", "vorticity", "targets", "curves")
 
 
 def _why(cfg: dict) -> dict[str, tuple[bool, str]]:
     b, w = cfg["bubbles"], cfg["water"]
     targets, curves = cfg["targets"], cfg["curves"]
+    shaped = b["shape"] == "wellek" and w["surface_tension"] > 0
     return {
         "pressure": (True, f"SPH pressure eq. (3), k = {b['pressure_k']:g} m^2/s^2, cohesion {b['cohesion']:g}"),
         "drag": (True, f"{b['drag']} drag eqs. (7)-(8) on the {b['drag_distribution'].replace('_', ' ')}"),
         "buoyancy": (w["gravity"] > 0, f"buoyancy, g = {w['gravity']:g} m/s^2" if w["gravity"] > 0
                      else "water.gravity = 0"),
+        "shape": (shaped, f"shape matching toward the Wellek ellipsoid, {b['shape_stiffness']:g} x Lamb's "
+                  f"frequency, damping ratio {b['shape_damping']:g}" if shaped else
+                  "bubbles.shape = paper" if b["shape"] == "paper" else "water.surface_tension = 0"),
         "vorticity": (b["vorticity"] > 0, f"SPH vorticity confinement, epsilon = {b['vorticity']:g} 1/s"
                       if b["vorticity"] > 0 else "bubbles.vorticity = 0"),
         "targets": (bool(targets), f"{len(targets)} target shape(s): -alpha grad phi + (1 - alpha) f_a, "
@@ -48,6 +52,8 @@ def build_terms(cfg: dict, names: list[str]) -> list[ForceTerm]:
             from ..bubbles.forces import Drag as cls
         elif name == "buoyancy":
             from ..bubbles.forces import Buoyancy as cls
+        elif name == "shape":
+            from ..bubbles.shape import ShapeMatching as cls
         elif name == "vorticity":
             from ..bubbles.forces import VorticityConfinement as cls
         elif name == "targets":

@@ -281,7 +281,7 @@ def test_a_shot_without_control_builds_and_compiles_none_of_it():
         shot = parse_shot_text(TINY_SHOT, Path("tiny.toml"))
         stages = build_stages(shot.cfg, stage_plan(shot.cfg), initial_state(shot.cfg))
         names = [t.name for t in stages[0].terms]
-        assert names == ["pressure", "drag", "buoyancy"], names
+        assert names == ["pressure", "drag", "buoyancy", "shape"], names
         loaded = [m for m in sys.modules if m.startswith("bubblebatch.control")]
         assert not loaded, loaded
         print("ok")
