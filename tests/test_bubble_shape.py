@@ -191,15 +191,13 @@ def test_the_shape_term_is_built_and_imported_only_when_the_shot_asks_for_it(mod
     assert r.stdout.split() == [str(built), str(built)]
 
 
-def test_the_force_gather_gives_the_same_bits_serial_and_threaded():
+def test_the_force_gather_applies_each_bubble_matrix_to_its_particles():
     cfg = parse_shot_text(TANK, Path("/tmp/t.toml")).cfg
     x, v, vol, comp, mom = squashed_bubbles(cfg)
     k = np.random.default_rng(2).normal(size=(2, 3, 3))
     inertia = 500.0 * vol
-    serial = shape.apply_bubble_matrices(x, inertia, comp, mom.centre, k, parallel=False)
-    threaded = shape.apply_bubble_matrices(x, inertia, comp, mom.centre, k, parallel=True)
-    assert np.array_equal(serial, threaded)
-    np.testing.assert_allclose(serial, inertia[:, None] * np.einsum("nij,nj->ni", k[comp], x - mom.centre[comp]),
+    f = shape.apply_bubble_matrices(x, inertia, comp, mom.centre, k)
+    np.testing.assert_allclose(f, inertia[:, None] * np.einsum("nij,nj->ni", k[comp], x - mom.centre[comp]),
                                rtol=1e-12, atol=1e-20)
 
 

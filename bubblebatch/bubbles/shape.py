@@ -30,9 +30,9 @@ Both parts are linear in x_i - p+ and p+ is the volume-weighted centre, so the f
 zero: the term shapes a bubble and does not move it. Explicit (symplectic Euler) integration of the
 damped spring is stable for omega dt < 2 (sqrt(zeta^2 + 1) - zeta).
 
-Two passes over the particles: a serial one that sums each bubble's second moments in particle order,
-and a gather that applies each bubble's 3 x 3 matrix to its particles (each row alone, so the same bits
-at any thread count); between them, per bubble, a compiled 3 x 3 Jacobi eigensolve.
+Two serial passes over the particles, one that sums each bubble's second moments in particle order and
+one that applies each bubble's 3 x 3 matrix to its particles; between them, per bubble, a compiled 3 x 3
+Jacobi eigensolve. No threads, so the bits do not depend on their number.
 """
 
 from __future__ import annotations
@@ -40,7 +40,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import prange
 
 from ..jit import kernel
 from . import clusters
@@ -90,12 +89,13 @@ def second_moments(x, v, volume, comp, nc, centre, velocity):
     return cov, grad
 
 
-@kernel(parallel="auto")
+@kernel
 def apply_bubble_matrices(x, inertia, comp, centre, k):
-    """f_i = m_i K[c] (x_i - p+) for every particle i of bubble c, N."""
+    """f_i = m_i K[c] (x_i - p+) for every particle i of bubble c, N (serial: a few flops a particle, less
+    than waking the worker threads)."""
     n = x.shape[0]
     f = np.zeros((n, 3))
-    for i in prange(n):
+    for i in range(n):
         c = comp[i]
         d0 = x[i, 0] - centre[c, 0]
         d1 = x[i, 1] - centre[c, 1]
