@@ -1,5 +1,6 @@
 """Bubble benchmarks: step time against particle count, and accuracy (terminal velocity, aspect ratio)
-against diameter and against particles per bubble, each beside its run time.
+against diameter, for the paper's shape (bubbles.shape = "paper") and the Wellek shape matching beside
+each other, and against particles per bubble, each beside its run time.
 
     python -m bench bubbles            (or: make bench)
 Figures are also written to bench/out/bubbles.json.
@@ -37,9 +38,9 @@ fill_level = 0.59
 """
 
 
-def plume_state(n_target: int, cfg: dict) -> SimState:
-    """6 mm bubbles on a jittered grid, ~n_target particles."""
-    x, v, r, vol = emit.pack_bubble([0, 0, 0], 6e-3, [0, 0.2, 0], cfg["bubbles"]["particle_radius"],
+def plume_state(n_target: int, cfg: dict, d_mm: float = 6.0) -> SimState:
+    """Bubbles of d_mm (6 mm: 136 particles, 4 mm: 32) on a jittered grid 9 mm apart, ~n_target particles."""
+    x, v, r, vol = emit.pack_bubble([0, 0, 0], d_mm * 1e-3, [0, 0.2, 0], cfg["bubbles"]["particle_radius"],
                                     cfg["bubbles"]["min_particles"])
     per = len(x)
     nb = max(1, n_target // per)
@@ -56,9 +57,9 @@ def plume_state(n_target: int, cfg: dict) -> SimState:
         next_pid=n, next_bubble=nb)
 
 
-def step_timing(n_target: int, repeats: int = 7) -> dict:
+def step_timing(n_target: int, repeats: int = 7, d_mm: float = 6.0) -> dict:
     cfg = parse_shot_text(TANK, Path("/tmp/bench.toml")).cfg
-    state = plume_state(n_target, cfg)
+    state = plume_state(n_target, cfg, d_mm)
     stage = bubble_stage(cfg, StillWater(1, 0.59, []))
     p = state.particles
     find_neighbours(p.x, 4 * p.radius)  # warm (compile or cache load)
@@ -79,7 +80,7 @@ def step_timing(n_target: int, repeats: int = 7) -> dict:
             steps.append(time.perf_counter() - t0)
             phases.append(dict(stage._frame.wall))
     med = {name: statistics.median(ph.get(name, 0.0) for ph in phases) for name in phases[0]}
-    return {"particles": len(p), "step_ms": 1e3 * statistics.median(steps),
+    return {"particles": len(p), "d_mm": d_mm, "step_ms": 1e3 * statistics.median(steps),
             "neighbours_ms": 1e3 * statistics.median(nb_times),
             "phases_ms": {k: round(1e3 * v, 3) for k, v in med.items()}}
 
@@ -126,23 +127,32 @@ def main(argv=None):
     OUT.mkdir(exist_ok=True)
     quick = "--quick" in (argv if argv is not None else sys.argv[1:])
     result = {"step": [], "diameter": [], "resolution": []}
-    print("bubble step time on this machine (median of 7 steps; phases in ms)")
-    for n in ([10_000] if quick else [10_000, 32_000, 100_000]):
-        r = step_timing(n)
+    print("bubble step time on this machine (median of 7 steps; phases in ms; 6 mm bubbles, and 4 mm as at "
+          "paper scale)")
+    for n, d in ([(10_000, 6.0), (16_000, 4.0)] if quick else [(10_000, 6.0), (32_000, 6.0), (100_000, 6.0),
+                                                                 (16_000, 4.0)]):
+        r = step_timing(n, d_mm=d)
         result["step"].append(r)
-        print(f"  {r['particles']:7d} particles: step {r['step_ms']:8.2f} ms  neighbour build {r['neighbours_ms']:7.2f} ms"
-              f"  {r['phases_ms']}")
+        print(f"  {r['particles']:7d} particles of {d:g} mm: step {r['step_ms']:8.2f} ms  neighbour build "
+              f"{r['neighbours_ms']:7.2f} ms  shape term (bubbles.shape = \"wellek\") "
+              f"{r['phases_ms'].get('shape', 0):.3f} ms\n      {r['phases_ms']}")
     ref = reference()
-    print("\nterminal velocity and aspect ratio vs diameter (calibrated drag, upper surface), beside the reference")
-    print("  d_mm  particles   u (m/s)  u_pure  u_contam   aspect  Wellek   run s")
-    for d in ([6.0] if quick else [2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0]):
-        r = rise(d)
-        row = ref.get(d, {})
-        r.update({k: float(row[k]) for k in ("u_pure_m_s", "u_contaminated_m_s", "aspect_wellek") if k in row})
-        result["diameter"].append(r)
-        print(f"  {d:4.1f}  {r['particles']:9d}  {r['u_m_s']:7.4f}  {r.get('u_pure_m_s', float('nan')):6.4f}  "
-              f"{r.get('u_contaminated_m_s', float('nan')):8.4f}  {r['aspect']:7.3f}  "
-              f"{r.get('aspect_wellek', float('nan')):6.3f}  {r['seconds']:6.1f}")
+    print("\nterminal velocity and aspect ratio vs diameter (calibrated drag, upper surface), beside the reference:"
+          "\nthe paper's shape (bubbles.shape = \"paper\") and the Wellek shape matching (\"wellek\", the default)")
+    print("  d_mm  particles  u_pure  u_contam  Wellek | shape   u (m/s)  aspect   error  substeps  run s")
+    for d in ([3.0] if quick else [2.0, 3.0, 4.0, 6.0, 8.0, 12.0]):
+        row = {k: float(v) for k, v in ref.get(d, {}).items()}
+        nan = float("nan")
+        for mode in ("paper", "wellek"):
+            r = rise(d, [f'bubbles.shape="{mode}"'])
+            r["aspect_error"] = r["aspect"] - row.get("aspect_wellek", nan)
+            row[mode] = r
+            head = (f"  {d:4.1f}  {r['particles']:9d}  {row.get('u_pure_m_s', nan):6.4f}  "
+                    f"{row.get('u_contaminated_m_s', nan):8.4f}  {row.get('aspect_wellek', nan):6.3f}"
+                    if mode == "paper" else " " * 43)
+            print(f"{head} | {mode:6s}  {r['u_m_s']:7.4f}  {r['aspect']:6.3f}  {r['aspect_error']:+6.3f}  "
+                  f"{r['substeps']:8d}  {r['seconds']:5.1f}")
+        result["diameter"].append(row)
     print("\n8 mm bubble: accuracy bought by resolution (particles per bubble)")
     print("  particle_radius_mm  particles   u (m/s)  aspect  Wellek   run s")
     for rp in ([0.5] if quick else [1.0, 0.7, 0.5, 0.35]):
@@ -151,14 +161,16 @@ def main(argv=None):
         result["resolution"].append(r)
         print(f"  {rp:18.2f}  {r['particles']:9d}  {r['u_m_s']:7.4f}  {r['aspect']:6.3f}  "
               f"{float(ref.get(8.0, {}).get('aspect_wellek', 'nan')):6.3f}  {r['seconds']:6.1f}")
-    print("\nwhy small bubbles come out flat: aspect against diameter, (a) the default (bubbles under min_particles"
+    print("\nwhy small bubbles come out flat in the paper's model (bubbles.shape = \"paper\"): aspect against diameter,"
+          "\n(a) the default (bubbles under min_particles"
           "\nget smaller particles), (b) ~33 particles in every bubble (particles scale with the bubble), (c) one"
           "\nparticle size for all (0.25 mm, so 2 mm has 33 and 6 mm 900 particles), (d) the default with the drag"
           "\non every particle alike (no force that deforms the bubble: what is left is the packing's own shape)")
     print("  d_mm  Wellek   (a) default       (b) 33 per bubble  (c) r = 0.25 mm    (d) drag on all")
-    cases = {"a": [], "b": ["bubbles.min_particles=33", "bubbles.particle_radius=0.01"],
-             "c": ["bubbles.min_particles=1", "bubbles.particle_radius=0.00025"],
-             "d": ["bubbles.drag_distribution=all_particles"]}
+    paper = ['bubbles.shape="paper"']  # the cause is in the paper's model: no shape term
+    cases = {"a": paper, "b": paper + ["bubbles.min_particles=33", "bubbles.particle_radius=0.01"],
+             "c": paper + ["bubbles.min_particles=1", "bubbles.particle_radius=0.00025"],
+             "d": paper + ["bubbles.drag_distribution=all_particles"]}
     result["aspect_cause"] = []
     for d in ([3.0] if quick else [2.0, 3.0, 4.0, 6.0]):
         row = {"d_mm": d, "wellek": float(ref.get(d, {}).get("aspect_wellek", "nan"))}

@@ -63,9 +63,11 @@ grids = []
 checkpoint_every = 1000
 """
 
-# Time-step settings compared with the default (overrides of the solver and bubble keys).
+# Time-step settings compared with the default (overrides of the solver and bubble keys), and the paper's
+# bubble shape (no shape term) beside the default Wellek shape matching.
 VARIANTS = {
     "default": [],
+    "shape_paper": ['bubbles.shape="paper"'],
     "cfl_1": ["solver.cfl=1.0"],
     "force_cfl_0.5": ["solver.force_cfl=0.5"],
     "cfl_1+force_0.5": ["solver.cfl=1.0", "solver.force_cfl=0.5"],
