@@ -85,11 +85,12 @@ def test_small_step_gives_the_explicit_update_and_momentum_is_kept():
     jac = ip.InternalJacobian(x, mass / rho, K * rho, support, o, ix, sph.cohesion_scale(COHESION, K, RHO_AIR))
     rel = []
     for dt in (1e-6, 1e-5):  # dv - dt F / M = O(dt^2): relative to the update, O(dt)
-        dv, how = ip.velocity_change(jac, f0, inertia, v, dt, 1e-10, 200)
         explicit = dt * f0 / inertia[:, None]
+        dv, how = ip.velocity_change(jac, explicit, inertia, v, dt, 1e-10, 200)
         rel.append(np.abs(dv - explicit).max() / np.abs(explicit).max())
     assert rel[0] < 1e-4 and 8 < rel[1] / rel[0] < 12, rel
-    dv, how = ip.velocity_change(jac, f0, inertia, v, 3e-3, 1e-10, 200)  # past the explicit limit
+    dt = 3e-3  # past the explicit limit
+    dv, how = ip.velocity_change(jac, dt * f0 / inertia[:, None], inertia, v, dt, 1e-10, 200)
     assert how.residual <= 1e-10
     impulse = inertia[:, None] * dv
     assert np.abs(impulse.sum(0)).max() <= 1e-9 * np.abs(impulse).sum()
@@ -145,7 +146,7 @@ def _run(overrides, dt, seconds, average_from=None):
 
 @pytest.mark.parametrize("mode", ["paper", "implicit"])
 def test_a_resting_bubble_at_a_2ms_substep(mode):
-    state, stage, _ = _run(["water.gravity=0", f"bubbles.pressure={mode}"], 2e-3, 0.2)
+    state, stage, _ = _run(["water.gravity=0", f"bubbles.pressure={mode}", 'bubbles.shape="paper"'], 2e-3, 0.2)
     p = state.particles
     internal = np.sqrt(((p.v - p.v.mean(0)) ** 2).sum(1)).max() if np.isfinite(p.v).all() else np.inf
     if mode == "paper":  # past the explicit limit: the bubble rings up and sheds particles
@@ -159,6 +160,7 @@ def test_rise_speed_at_a_large_substep_matches_the_paper_step():
     """With the paper's drag (eqs. 7-8) the speed depends on the bubble's shape and its upper surface."""
     speeds = {}
     for mode, dt in [("paper", 2.5e-4), ("implicit", 1e-3)]:
-        _, _, speeds[mode] = _run([f"bubbles.pressure={mode}", "bubbles.drag=paper"], dt, 0.3, average_from=0.15)
+        _, _, speeds[mode] = _run([f"bubbles.pressure={mode}", "bubbles.drag=paper", 'bubbles.shape="paper"'], dt,
+                                  0.3, average_from=0.15)
     assert speeds["paper"] > 0.25  # risen to about its terminal speed
     assert abs(speeds["implicit"] / speeds["paper"] - 1) < 0.03, speeds

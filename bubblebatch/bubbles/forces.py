@@ -64,6 +64,12 @@ class ForceTerm:
         """(n, 3) forces or accelerations on every particle; must not change the state."""
         raise NotImplementedError
 
+    def spring_rates(self, ctx: ForceContext) -> tuple[np.ndarray, np.ndarray] | None:
+        """Per bubble (nc,): omega^2 (1/s^2) and 2 zeta omega (1/s) of the spring-damper this term puts on each
+        particle's offset from its bubble's centre, for the integrator to take implicitly
+        (bubblebatch.bubbles.springs); None for a term without one."""
+        return None
+
     def advance(self, ctx: ForceContext, state: SimState, dt: float) -> None:
         """Update the term's own state after the particles moved by ``dt`` (most terms keep none)."""
 

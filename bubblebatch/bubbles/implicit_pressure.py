@@ -30,6 +30,7 @@ from numba import prange
 from ..jit import kernel
 from . import sph
 from .kernels import cohesion_shape, cubic_dw
+from .springs import BubbleSprings
 
 
 
@@ -144,21 +145,26 @@ class Solve:
     residual: float
 
 
-def velocity_change(jac, f0: np.ndarray, inertia: np.ndarray, v_pred: np.ndarray, dt: float, tolerance: float,
-                    max_iterations: int) -> tuple[np.ndarray, Solve]:
-    """dv (n, 3) of (M - dt^2 J) dv = dt f0 + dt^2 J v_pred, with f0 = F(x), v_pred = v + dt a_ext, J = ``jac``.
+def velocity_change(jac, dv0: np.ndarray, inertia: np.ndarray, v: np.ndarray, dt: float, tolerance: float,
+                    max_iterations: int, springs: BubbleSprings | None = None) -> tuple[np.ndarray, Solve]:
+    """dv (n, 3) of (M + s M Q - dt^2 J) dv = dt F_total + dt^2 (J - k M Q) v, J = ``jac``.
 
-    CG from the explicit update dv = dt f0 / M; stops when the M^-1-norm of the residual falls under
-    ``tolerance`` times that of the explicit update's, or after ``max_iterations``.
+    ``dv0`` solves the system without J (dt F_total / M, or with ``springs``, whose s = dt c + dt^2 k and
+    Q are those of bubblebatch.bubbles.springs, their implicit update) and starts the conjugate gradients,
+    preconditioned by M (1 + s); its residual is dt^2 J (v + dv0). Stops when the residual's norm falls
+    under ``tolerance`` times the first one's, or after ``max_iterations``.
     """
     m = inertia[:, None]
+    ms = None if springs is None else m * springs.factor(dt)[:, None]
+    mass_op = m if ms is None else m + ms  # the preconditioner M (1 + s)
 
-    def apply(u):  # (M - dt^2 J) u
-        return m * u - dt * dt * jac(u)
+    def apply(u):  # (M + s M Q - dt^2 J) u
+        out = m * u - dt * dt * jac(u)
+        return out if ms is None else out + ms * springs.affine(u)
 
-    dv = dt * f0 / m  # the explicit update; its residual is dt^2 J (v_pred + dv) since J is linear
-    r = dt * dt * jac(v_pred + dv)
-    z = r / m
+    dv = dv0
+    r = dt * dt * jac(v + dv0)
+    z = r / mass_op
     p = z.copy()
     rz = float(np.einsum("ij,ij->", r, z))
     norm0 = math.sqrt(max(rz, 1e-300))
@@ -169,12 +175,12 @@ def velocity_change(jac, f0: np.ndarray, inertia: np.ndarray, v_pred: np.ndarray
             break
         ap = apply(p)
         pap = float(np.einsum("ij,ij->", p, ap))
-        if pap <= 0.0:  # M - dt^2 J is positive definite; this is round-off
+        if pap <= 0.0:  # the operator is positive definite; this is round-off
             break
         alpha = rz / pap
         dv = dv + alpha * p
         r = r - alpha * ap
-        z = r / m
+        z = r / mass_op
         rz_new = float(np.einsum("ij,ij->", r, z))
         p = z + (rz_new / rz) * p
         rz = rz_new
@@ -199,17 +205,20 @@ class ImplicitPressureStep:
         self.most_iterations = 0
         self.worst_residual = 0.0
 
-    def velocity_change(self, ctx, f_internal: np.ndarray, a_external: np.ndarray, dt: float) -> np.ndarray:
-        """v' - v over dt: dt a_external plus the implicit internal dv; (n, 3)."""
+    def velocity_change(self, ctx, f_internal: np.ndarray, a_external: np.ndarray, dt: float,
+                        springs: BubbleSprings | None = None) -> np.ndarray:
+        """v' - v over dt, with the internal force f_internal (N) and the other terms' a_external (m/s^2); (n, 3)."""
         jac = InternalJacobian(ctx.x, ctx.mass / ctx.rho, self.k * ctx.rho, ctx.support, ctx.nbrs.offsets,
                                ctx.nbrs.indices, self.c_scale)
-        dv, how = velocity_change(jac, f_internal, ctx.inertia, ctx.v + dt * a_external, dt, self.tolerance,
-                                  self.max_iterations)
+        dv0 = dt * (a_external + f_internal / ctx.inertia[:, None])
+        if springs is not None:
+            dv0 = springs.velocity_change(dv0, ctx.v, dt)
+        dv, how = velocity_change(jac, dv0, ctx.inertia, ctx.v, dt, self.tolerance, self.max_iterations, springs)
         self.solves += 1
         self.iterations += how.iterations
         self.most_iterations = max(self.most_iterations, how.iterations)
         self.worst_residual = max(self.worst_residual, how.residual)
-        return dt * a_external + dv
+        return dv
 
     def frame_stats(self) -> dict:
         """Mean and most CG iterations per substep this frame and the largest final residual; resets them."""

@@ -28,7 +28,8 @@ Per bubble (component c, rest volume V, equivalent diameter d, centre p+, veloci
 
 Both parts are linear in x_i - p+ and p+ is the volume-weighted centre, so the forces of a bubble sum to
 zero: the term shapes a bubble and does not move it. Explicit (symplectic Euler) integration of the
-damped spring is stable for omega dt < 2 (sqrt(zeta^2 + 1) - zeta).
+damped spring would be stable only for omega dt < 2 (sqrt(zeta^2 + 1) - zeta); the stage takes it
+implicitly instead (``spring_rates``, bubblebatch.bubbles.springs).
 
 Two serial passes over the particles, one that sums each bubble's second moments in particle order and
 one that applies each bubble's 3 x 3 matrix to its particles; between them, per bubble, a compiled 3 x 3
@@ -276,3 +277,10 @@ class ShapeMatching(ForceTerm):
     def evaluate(self, ctx: ForceContext) -> np.ndarray:
         return shape_forces(ctx.x, ctx.v, ctx.volume, ctx.inertia, ctx.comp, ctx.nc, ctx.moments, ctx.u_centre,
                             up=ctx.up, **self.options)
+
+    def spring_rates(self, ctx: ForceContext) -> tuple[np.ndarray, np.ndarray]:
+        """omega^2 and 2 zeta omega of each shaped bubble (0 for the others)."""
+        opts = {k: v for k, v in self.options.items() if k != "damping"}
+        _, _, omega, use = bubble_targets(ctx.moments, ctx.u_centre, up=ctx.up, **opts)
+        omega = np.where(use, omega, 0.0)
+        return omega * omega, 2.0 * self.options["damping"] * omega

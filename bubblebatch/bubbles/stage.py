@@ -5,8 +5,9 @@ prepare (a pure function of the state and the time, so a resumed run takes the s
     -> every planned force term: pressure eq. (3) + cohesion, drag eqs. (7)-(8), buoyancy, vorticity
     confinement, target and curve control -> accelerations
 step(dt):
-    apply the new bubble ids -> integrate (symplectic Euler; with bubbles.pressure = "implicit" the pressure
-    and cohesion by linearised backward Euler, bubblebatch.bubbles.implicit_pressure) -> viscosity ->
+    apply the new bubble ids -> integrate (symplectic Euler; the terms' per-bubble springs implicitly where
+    dt is past their explicit limit, bubblebatch.bubbles.springs; with bubbles.pressure = "implicit" the pressure and cohesion by linearised
+    backward Euler too, bubblebatch.bubbles.implicit_pressure) -> viscosity ->
     walls and colliders -> the terms' own state -> burst bubbles whose centre left the water -> emit the
     bubbles owed over dt
 
@@ -31,6 +32,7 @@ from ..model.water_field import WaterField
 from . import clusters, emit, neighbours, sph
 from .forces import DragReaction, ForceContext, ForceTerm
 from .kernels import SUPPORT_PER_RADIUS
+from .springs import BubbleSprings
 
 
 @dataclass
@@ -42,6 +44,7 @@ class _Prepared:
     ctx: ForceContext | None
     reaction: DragReaction
     f_internal: np.ndarray | None = None  # implicit pressure: the eq. (3) + cohesion force, not in accel
+    springs: BubbleSprings | None = None  # the terms' per-bubble spring-dampers, taken implicitly
 
 
 @dataclass
@@ -140,7 +143,14 @@ class BubbleStage:
                 accel += term.evaluate(ctx)
                 t0 = fc.clock(term.name, t0)
         reaction = next((tm.reaction for tm in self.terms if tm.name == "drag"), DragReaction())
-        self._prep = _Prepared(n, t, accel, rel, ctx, reaction, f_internal)
+        self._prep = _Prepared(n, t, accel, rel, ctx, reaction, f_internal, self._springs(ctx))
+
+    def _springs(self, ctx: ForceContext) -> BubbleSprings | None:
+        rates = [r for r in (term.spring_rates(ctx) for term in self.terms) if r is not None]
+        if not rates:
+            return None
+        return BubbleSprings(ctx.comp, ctx.inertia, ctx.x - ctx.moments.centre[ctx.comp], sum(r[0] for r in rates),
+                             sum(r[1] for r in rates))
 
     def _prepared(self, state: SimState, t: float | None = None) -> _Prepared:
         t = state.clock.time if t is None else t
@@ -201,10 +211,13 @@ class BubbleStage:
             state.next_bubble = rel.next_bubble
             fc.merges += rel.merges
             fc.splits += rel.splits
-            if prep.f_internal is None:
-                p.v[:] += dt * prep.accel
+            springs = None if prep.springs is None else prep.springs.beyond_explicit(dt)
+            if prep.f_internal is not None:
+                p.v[:] += self.pressure_step.velocity_change(prep.ctx, prep.f_internal, prep.accel, dt, springs)
+            elif springs is not None:
+                p.v[:] += springs.velocity_change(dt * prep.accel, p.v, dt)
             else:
-                p.v[:] += self.pressure_step.velocity_change(prep.ctx, prep.f_internal, prep.accel, dt)
+                p.v[:] += dt * prep.accel
             visc = self.b["viscosity"]
             if visc > 0:
                 c = prep.ctx
