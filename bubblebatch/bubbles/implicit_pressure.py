@@ -70,8 +70,8 @@ def pair_coefficients(x, vol, pressure, support, offsets, indices, c_scale):
     kr = min(phi', 0), kt = min(phi/r, 0) (Choi & Ko 2002), so J is negative semidefinite.
     """
     n = x.shape[0]
-    e = np.zeros((indices.shape[0], 3))
-    coef = np.zeros((indices.shape[0], 2))
+    e = np.empty((indices.shape[0], 3))
+    coef = np.empty((indices.shape[0], 2))
     for i in prange(n):
         hi = support[i]
         for s in range(offsets[i], offsets[i + 1]):
@@ -80,7 +80,9 @@ def pair_coefficients(x, vol, pressure, support, offsets, indices, c_scale):
             d1 = x[i, 1] - x[j, 1]
             d2 = x[i, 2] - x[j, 2]
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            if r <= 0.0:
+            if r <= 0.0:  # coincident particles: no direction, no stiffness
+                e[s, 0] = e[s, 1] = e[s, 2] = 0.0
+                coef[s, 0] = coef[s, 1] = 0.0
                 continue
             hj = support[j]
             hij = 0.5 * (hi + hj)
