@@ -129,7 +129,8 @@ def main(argv=None):
     args = ap.parse_args(argv if argv is not None else [])
     OUT.mkdir(exist_ok=True)
     print(f"paper-scale still water: {args.frames} frames at 24 fps (medians over the second half)")
-    print("  variant                        particles  bubbles  frame s  frames/s  substeps/frame  dt_min ms  rise m/s  aspect  rho/rho0")
+    print(f"  {'variant':30s} particles  bubbles  frame s  frames/s  substeps/frame  dt_min ms  rise m/s  aspect"
+          "  rho/rho0")
     rows = []
     for name in args.variants.split(","):
         r = run_variant(VARIANTS[name], args.frames)

@@ -6,9 +6,9 @@ prepare (a pure function of the state and the time, so a resumed run takes the s
     confinement, target and curve control -> accelerations
 step(dt):
     apply the new bubble ids -> integrate (symplectic Euler; the terms' per-bubble springs implicitly where
-    dt is past their explicit limit, bubblebatch.bubbles.springs; with bubbles.pressure = "implicit" the pressure and cohesion by linearised
-    backward Euler too, bubblebatch.bubbles.implicit_pressure) -> viscosity ->
-    walls and colliders -> the terms' own state -> burst bubbles whose centre left the water -> emit the
+    dt is past their explicit limit, bubblebatch.bubbles.springs; with bubbles.pressure = "implicit" the
+    pressure and cohesion by linearised backward Euler too, bubblebatch.bubbles.implicit_pressure) ->
+    viscosity -> walls and colliders -> the terms' own state -> burst bubbles whose centre left the water -> emit the
     bubbles owed over dt
 
 Inertia: a bubble accelerates the water around it, so each particle's inertia is
