@@ -16,6 +16,8 @@ from bubblebatch.model.water_field import StillWater
 from bubblebatch.shot.load import parse_shot_text
 from bubblebatch.sim.plan import bubble_stage
 
+from .test_implicit_pressure import SHOT as IMPLICIT_SHOT
+
 
 def _springs(seed=0, n=60, nc=3):
     rng = np.random.default_rng(seed)
@@ -66,19 +68,7 @@ def test_small_step_gives_the_explicit_update():
     assert rel[0] < 2e-3 and 8 < rel[1] / rel[0] < 12, rel
 
 
-SHOT = """
-[domain]
-min = [0.0, 0.0, 0.0]
-max = [0.03, 0.12, 0.03]
-voxel_size = 0.005
-[water]
-fill_level = 0.115
-[[emitters]]
-type = "point"
-position = [0.015, 0.01, 0.015]
-rate = 1000.0
-diameter_mm = 2.0
-"""
+SHOT = IMPLICIT_SHOT.replace("diameter_mm = 4.0", "diameter_mm = 2.0")  # one 2 mm bubble in still water
 
 
 def test_a_2mm_bubble_holds_the_wellek_shape_at_a_1ms_substep():
