@@ -18,7 +18,7 @@ the explicit step does); the others keep the explicit update.
 
 from __future__ import annotations
 
-import copy
+from functools import cached_property
 
 import numpy as np
 
@@ -63,16 +63,21 @@ class BubbleSprings:
 
     def __init__(self, comp: np.ndarray, inertia: np.ndarray, offset: np.ndarray, k: np.ndarray, c: np.ndarray):
         self.comp, self.inertia, self.offset = comp, inertia, offset
-        self.nc = nc = len(k)
-        cov = self._moment(offset)  # sum_i m_i d_i d_i^T per bubble
+        self.nc = len(k)
+        self.k, self.c = k, c
+
+    @cached_property
+    def _fit(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per bubble, the inverse Gram matrix of the affine fit (nc, 6, 6) and whether the bubble is taken
+        implicitly (k > 0 and its offsets span 3-D); built on first use, so only for a substep that needs it."""
+        cov = self._moment(self.offset)  # sum_i m_i d_i d_i^T per bubble
         gram = np.einsum("pab,qbc,nca->npq", _BASIS, _BASIS, cov)  # tr(E_p E_q C)
-        eig = np.linalg.eigvalsh(gram) if nc else np.zeros((0, 6))
-        ok = (k > 0) & (eig[:, 0] > MIN_GRAM * np.maximum(eig[:, -1], 1e-300)) if nc else np.zeros(0, bool)
-        self.gram_inv = np.zeros((nc, 6, 6))
+        eig = np.linalg.eigvalsh(gram) if self.nc else np.zeros((0, 6))
+        ok = (self.k > 0) & (eig[:, 0] > MIN_GRAM * np.maximum(eig[:, -1], 1e-300)) if self.nc else np.zeros(0, bool)
+        gram_inv = np.zeros((self.nc, 6, 6))
         if ok.any():
-            self.gram_inv[ok] = np.linalg.inv(gram[ok])
-        self.k = np.where(ok, k, 0.0)
-        self.c = np.where(ok, c, 0.0)
+            gram_inv[ok] = np.linalg.inv(gram[ok])
+        return gram_inv, ok
 
     def _moment(self, u: np.ndarray) -> np.ndarray:
         """sum_i m_i u_i d_i^T per bubble; (nc, 3, 3)."""
@@ -81,7 +86,7 @@ class BubbleSprings:
     def affine(self, u: np.ndarray) -> np.ndarray:
         """Q u: the symmetric affine part S d_i of u, bubble by bubble; (n, 3)."""
         b = np.einsum("pab,nab->np", _BASIS, self._moment(u))  # tr(E_p B^T), B = sum m u d^T
-        s = np.einsum("pab,np->nab", _BASIS, np.einsum("npq,nq->np", self.gram_inv, b))
+        s = np.einsum("pab,np->nab", _BASIS, np.einsum("npq,nq->np", self._fit[0], b))
         return apply_matrices(s, self.comp, self.offset)
 
     def beyond_explicit(self, dt: float) -> BubbleSprings | None:
@@ -90,16 +95,15 @@ class BubbleSprings:
         stiff = np.sqrt(self.k) * dt > EXPLICIT_LIMIT
         if not stiff.any():
             return None
-        out = copy.copy(self)
-        out.k, out.c = np.where(stiff, self.k, 0.0), np.where(stiff, self.c, 0.0)
-        return out
+        return BubbleSprings(self.comp, self.inertia, self.offset, np.where(stiff, self.k, 0.0),
+                             np.where(stiff, self.c, 0.0))
 
     def factor(self, dt: float) -> np.ndarray:
         """dt c + dt^2 k per particle; (n,)."""
-        return (dt * self.c + dt * dt * self.k)[self.comp]
+        return ((dt * self.c + dt * dt * self.k) * self._fit[1])[self.comp]
 
     def velocity_change(self, dv_explicit: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
         """dv of the system in the module docstring, given dv_explicit = dt F / M; (n, 3)."""
         s = self.factor(dt)[:, None]
-        k = (dt * dt * self.k)[self.comp][:, None]
+        k = (dt * dt * self.k * self._fit[1])[self.comp][:, None]
         return dv_explicit - (s * self.affine(dv_explicit) + k * self.affine(v)) / (1.0 + s)  # exact where s = 0
