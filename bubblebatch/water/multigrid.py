@@ -36,6 +36,15 @@ NO_SUM = np.zeros(0)  # a ``part`` argument that asks for no per-row sums
 # ---------------------------------------------------------------------------------------------------
 
 
+@kernel(inline=True)
+def _gs_row(diag, x, b, i, j, k0, k1, color):
+    """Gauss-Seidel on the cells of colour ``color`` ((i+j+k)%2) in the run k0..k1-1 of row (i, j)."""
+    for k in range(k0 + ((i + j + k0 + color) & 1), k1, 2):
+        d = diag[i, j, k]
+        if d > 0.0:
+            x[i, j, k] = (b[i, j, k] + nbsum(x, i, j, k)) / d
+
+
 @kernel(parallel="auto")
 def _rbgs(rows, diag, x, b, color, part):
     # one colour of red-black Gauss-Seidel: x_c = (b_c + Σ nb x) / diag on cells with (i+j+k)%2 == color;
@@ -45,10 +54,7 @@ def _rbgs(rows, diag, x, b, color, part):
     dot = part.shape[0] > 0
     for t in prange(rows.shape[0]):
         i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-        for k in range(k0 + ((i + j + k0 + color) & 1), k1, 2):
-            d = diag[i, j, k]
-            if d > 0.0:
-                x[i, j, k] = (b[i, j, k] + nbsum(x, i, j, k)) / d
+        _gs_row(diag, x, b, i, j, k0, k1, color)
         if dot:
             s = 0.0
             for k in range(k0, k1):
@@ -95,11 +101,7 @@ def _gs_serial(rows, diag, x, b, sweeps, reverse):
         for h in range(2):
             color = (1 - h) if reverse else h
             for t in range(rows.shape[0]):
-                i, j, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
-                for k in range(k0 + ((i + j + k0 + color) & 1), k1, 2):
-                    d = diag[i, j, k]
-                    if d > 0.0:
-                        x[i, j, k] = (b[i, j, k] + nbsum(x, i, j, k)) / d
+                _gs_row(diag, x, b, rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3], color)
 
 
 # ---------------------------------------------------------------------------------------------------
