@@ -62,19 +62,43 @@ def test_principal_axes_of_a_filled_ellipsoid():
     assert abs(abs(vec[0][:, 0] @ [0, 0, 1]) - 1) < 1e-9
 
 
-def test_upper_surface_weights_match_eq_8():
+def test_upper_surface_weights_match_eq_8_on_the_leading_half():
     rng = np.random.default_rng(2)
     x = rng.normal(0, 1e-3, (50, 3))
     v = rng.normal(0, 0.1, (50, 3))
     r = rng.uniform(3e-4, 6e-4, 50)
     comp = (np.arange(50) % 3).astype(np.int64)
     centre = np.array([x[comp == c].mean(0) for c in range(3)])
+    velocity = np.array([v[comp == c].mean(0) for c in range(3)])
     u = rng.normal(0, 0.05, (3, 3))
-    w = drag.upper_surface_weights(x, v, r, comp, centre, u)
+    w = drag.upper_surface_weights(x, v, r, comp, centre, velocity, u)
     d = x - centre[comp]
     gamma = (d * (v - u[comp])).sum(1)
-    ref = np.where(gamma > 0, gamma * np.linalg.norm(d, axis=1) * r ** 2, 0.0)
+    lead = (d * (velocity - u)[comp]).sum(1)
+    ref = np.where((gamma > 0) & (lead > 0), gamma * np.linalg.norm(d, axis=1) * r ** 2, 0.0)
     assert np.allclose(w, ref, rtol=1e-13, atol=0)
+    assert ((gamma > 0) & (lead <= 0)).any() and (w[lead <= 0] == 0).all()
+    # a bubble moving as one: eq. (8) exactly
+    same = drag.upper_surface_weights(x, velocity[comp], r, comp, centre, velocity, u)
+    g1 = (d * (velocity - u)[comp]).sum(1)
+    assert np.allclose(same, np.where(g1 > 0, g1 * np.linalg.norm(d, axis=1) * r ** 2, 0.0), rtol=1e-13, atol=0)
+
+
+def test_a_trailing_particle_moving_away_feels_no_drag():
+    """A bubble rising at 0.2 m/s whose lowest particle falls away from it: the drag must not push that
+    particle further down (the runaway of a released target cloud)."""
+    x = emit.lattice_ball(3e-3, 1e-3)
+    n = len(x)
+    vol = np.full(n, 4 / 3 * math.pi * 3e-3 ** 3 / n)
+    v = np.tile([0.0, 0.2, 0.0], (n, 1))
+    low = np.argmin(x[:, 1])
+    v[low] = [0.0, -1.0, 0.0]
+    comp = np.zeros(n, np.int64)
+    m = clusters.moments(comp, 1, x, v, vol)
+    f = drag.drag_forces(x, v, np.full(n, 5e-4), vol, comp, 1, m.centre, m.velocity, vol.sum()[None],
+                         np.zeros((1, 3)), mode="calibrated", distribution="upper_surface", eta=0.0, rho_water=998.2,
+                         rho_air=1.2, viscosity=1.002e-3, surface_tension=0.0728, gravity=9.81)
+    assert (f[low] == 0).all() and f[:, 1].sum() < 0
 
 
 def test_calibrated_drag_totals_the_tomiyama_force_and_acts_only_on_the_leading_surface():

@@ -5,6 +5,11 @@ Eq. (8):  k_drag = eta * gamma * |p_i - p+|  if gamma > 0 else 0,   gamma = (p_i
 p+ and v+ are the bubble's centre and velocity, u+ the water velocity at p+. Only particles on the
 bubble's leading (upper) surface feel drag, so the bubble flattens along its velocity.
 
+A particle also counts as leading only on the bubble's leading half, (p_i - p+) . (v+ - u+) > 0. For a
+bubble moving as one (v_i = v+) that is eq. (8)'s own condition; without it a particle behind the centre
+that moves away from it (a trailing arm of a released target cloud) takes the bubble's drag, along
+-(v+ - u+), which speeds it further away: a runaway to tens of m/s.
+
 drag = "calibrated" keeps that distribution but sets the bubble's total drag from the Tomiyama et al.
 (1998) correlation for a clean system, F = 1/2 rho_w C_D pi R^2 |dv| dv, so bubbles rise at measured speeds.
 drag_distribution = "all_particles" spreads the same total over every particle by volume (Hong et al.
@@ -29,19 +34,21 @@ def tomiyama_cd(reynolds: np.ndarray, eotvos: np.ndarray) -> np.ndarray:
 
 
 @kernel(parallel="auto")
-def upper_surface_weights(x, v, radius, comp, centre, u_centre):
-    """w_i = gamma_i |p_i - p+| r_i^2 for gamma_i > 0, else 0 (eq. 8 without eta)."""
+def upper_surface_weights(x, v, radius, comp, centre, velocity, u_centre):
+    """w_i = gamma_i |p_i - p+| r_i^2 for gamma_i > 0 on the leading half, else 0 (eq. 8 without eta)."""
     n = x.shape[0]
     w = np.zeros(n)
     for i in prange(n):
         c = comp[i]
         gamma = 0.0
+        lead = 0.0
         dist2 = 0.0
         for a in range(3):
             d = x[i, a] - centre[c, a]
             gamma += d * (v[i, a] - u_centre[c, a])
+            lead += d * (velocity[c, a] - u_centre[c, a])
             dist2 += d * d
-        if gamma > 0.0:
+        if gamma > 0.0 and lead > 0.0:
             w[i] = gamma * math.sqrt(dist2) * radius[i] * radius[i]
     return w
 
@@ -55,7 +62,7 @@ def drag_forces(x, v, radius, volume, comp, nc, centre, velocity, bubble_volume,
         return np.zeros((0, 3))
     dv = velocity - u_centre                        # v+ - u+ per bubble
     speed = np.linalg.norm(dv, axis=1)
-    w = upper_surface_weights(x, v, radius, comp, centre, u_centre)
+    w = upper_surface_weights(x, v, radius, comp, centre, velocity, u_centre)
     w_sum = np.bincount(comp, weights=w, minlength=nc)
     if mode == "paper":
         total = eta * w_sum                          # sum_i eta gamma_i |p_i - p+| r_i^2
