@@ -1,7 +1,7 @@
 """Wedge throughput on Dask against a plain loop, and the preview sheet's time:
-``python bench/bench_wedge.py [--frames N] [--repeat N] [--skip-preview]``.
+``python -m bench.bench_wedge [--frames N] [--repeat N] [--skip-preview]``.
 
-A 4-variant wedge (bubbles.cohesion 0.5, 0.8, 1.2, 1.5) of a small tank with one sphere emitter, each
+A 4-variant wedge (bubbles.cohesion 0.5, 0.8, 1.2, 1.5) of the tests' tiny shot (tests/shots.py), each
 configuration run as a fresh process and timed from its start to its end (imports, kernel loading from
 Numba's cache and, for Dask, the cluster's start-up included):
 
@@ -31,40 +31,9 @@ import textwrap
 import time
 from pathlib import Path
 
-SHOT = """
-[shot]
-name = "bench"
-fps = 48
-frame_start = 1
-frame_end = {frames}
-seed = 3
+from tests.shots import TINY_SHOT
 
-[domain]
-min = [0.0, 0.0, 0.0]
-max = [0.04, 0.06, 0.04]
-voxel_size = 0.004
-
-[water]
-fill_level = 0.05
-
-[bubbles]
-particle_radius = 0.0006
-
-[[emitters]]
-type = "sphere"
-position = [0.02, 0.01, 0.02]
-radius = 0.006
-rate = 60.0
-size = "uniform"
-diameter_min_mm = 3.0
-diameter_max_mm = 5.0
-
-[output]
-dir = "run"
-particles = []
-grids = []
-checkpoint_every = 10
-"""
+SHOT = TINY_SHOT.replace('name = "tiny"', 'name = "bench"').replace("checkpoint_every = 2", "checkpoint_every = 10")
 VALUES = ("0.5", "0.8", "1.2", "1.5")
 ROOT = Path(__file__).resolve().parent.parent
 LOOP = """
@@ -119,7 +88,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         shot = tmp / "bench.toml"
-        shot.write_text(textwrap.dedent(SHOT.format(frames=args.frames)))
+        shot.write_text(textwrap.dedent(SHOT.replace("frame_end = 4", f"frame_end = {args.frames}")))
         loop = LOOP.format(values=VALUES)
         vary = ["--vary", "bubbles.cohesion=" + ",".join(VALUES)]
         configs = {

@@ -11,29 +11,8 @@ import pytest
 from click.testing import CliRunner
 
 from bubblebatch.shot.load import parse_shot_text
+from tests.shots import CONTROL_TANK, TINY_SHOT
 
-SHOT = """
-[shot]
-fps = 24
-frame_start = 1
-frame_end = 48
-seed = 5
-[domain]
-min = [0.0, 0.0, 0.0]
-max = [0.08, 0.12, 0.08]
-[water]
-fill_level = 0.115
-[bubbles]
-particle_radius = 0.0006
-[[emitters]]
-type = "point"
-position = [0.04, 0.01, 0.04]
-rate = 0
-{curves}
-[output]
-particles = []
-grids = []
-"""
 
 
 def curve_table(points, **keys) -> str:
@@ -43,7 +22,7 @@ def curve_table(points, **keys) -> str:
 
 
 def shot_with(tmp_path: Path, *tables: str):
-    return parse_shot_text(SHOT.format(curves="\n".join(tables)), tmp_path / "shot.toml")
+    return parse_shot_text(CONTROL_TANK.format(control="\n".join(tables)), tmp_path / "shot.toml")
 
 
 def helix(radius=0.015, pitch=0.03, turns=2, y0=0.02, per_turn=8):
@@ -276,39 +255,11 @@ def test_a_closed_curve_never_lets_go_and_carries_the_bubble_round(tmp_path):
     assert term.frame_stats(state)["curves"][0]["distance_max"] < 0.3
 
 
-CLI_SHOT = """
-[shot]
-name = "curly"
-fps = 48
-frame_start = 1
-frame_end = 8
-seed = 3
-[domain]
-min = [0.0, 0.0, 0.0]
-max = [0.04, 0.06, 0.04]
-voxel_size = 0.004
-[water]
-fill_level = 0.05
-[bubbles]
-particle_radius = 0.0006
-[[emitters]]
-type = "sphere"
-position = [0.02, 0.01, 0.02]
-radius = 0.004
-rate = 80.0
-size = "uniform"
-diameter_min_mm = 3.0
-diameter_max_mm = 4.0
-[[curves]]
-points = {points}
-radius = 0.008
-[output]
-dir = "run"
-particles = []
-grids = []
-checkpoint_every = 2
-checkpoints_keep = 10
-"""
+# the tiny shot's tank with a smaller, denser emitter and one curve ({points})
+CLI_SHOT = (TINY_SHOT.replace('name = "tiny"', 'name = "curly"').replace("frame_end = 4", "frame_end = 8")
+            .replace("\nradius = 0.006", "\nradius = 0.004").replace("rate = 60.0", "rate = 80.0")
+            .replace("diameter_max_mm = 5.0", "diameter_max_mm = 4.0")
+            + "[[curves]]\npoints = {points}\nradius = 0.008\n")
 
 
 def test_resume_is_bit_identical_with_captured_bubbles(tmp_path):

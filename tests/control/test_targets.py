@@ -11,29 +11,8 @@ import numpy as np
 import pytest
 
 from bubblebatch.shot.load import parse_shot_text
+from tests.shots import CONTROL_TANK
 
-SHOT = """
-[shot]
-fps = 24
-frame_start = 1
-frame_end = 48
-seed = 5
-[domain]
-min = [0.0, 0.0, 0.0]
-max = [0.08, 0.12, 0.08]
-[water]
-fill_level = 0.115
-[bubbles]
-particle_radius = 0.0006
-[[emitters]]
-type = "point"
-position = [0.04, 0.01, 0.04]
-rate = 0
-{targets}
-[output]
-particles = []
-grids = []
-"""
 
 
 def box_mesh(folder: Path, extents=(0.02, 0.012, 0.012), name="box.obj") -> Path:
@@ -57,7 +36,7 @@ def l_mesh(folder: Path) -> Path:
 
 
 def shot_with(tmp_path: Path, target: str):
-    text = SHOT.format(targets=textwrap.dedent(target))
+    text = CONTROL_TANK.format(control=textwrap.dedent(target))
     return parse_shot_text(text, tmp_path / "shot.toml")
 
 
@@ -277,7 +256,7 @@ def test_a_shot_without_control_builds_and_compiles_none_of_it():
         from bubblebatch.sim.plan import build_stages, stage_plan
         from bubblebatch.sim.run import initial_state
         from pathlib import Path
-        from tests.conftest import TINY_SHOT
+        from tests.shots import TINY_SHOT
         shot = parse_shot_text(TINY_SHOT, Path("tiny.toml"))
         stages = build_stages(shot.cfg, stage_plan(shot.cfg), initial_state(shot.cfg))
         names = [t.name for t in stages[0].terms]
