@@ -1,14 +1,15 @@
 """Target control benchmarks: the control term's cost per substep at paper scale, and shape error
 against run time for shots/shape.toml.
 
-    python -c "from bench.bench_control import main; main(['--frames', '12'])"   (make bench: every frame)
+    python -c "from bench.bench_control import main; main(['--frames', '12'])"   (make bench: to the end of the hold)
 
 1. Cost: ~14k air particles (6 mm bubbles) gathered in a box target sized to their air, default
    spacing and kernel: the bubble step (prepare + step) with the targets term, and the term's share
    of it (median of 7 substeps).
-2. Shape error: shots/shape.toml run for --frames frames (default: the whole shot) at three particle
-   sizes (0.7, 0.5, 0.4 mm) and two values each of control_spacing and k_ctl (one changed at a time),
-   wall time beside inside, coverage, Chamfer (mean, p95) and t90 at the last frame.
+2. Shape error: shots/shape.toml run for --frames frames (default: to its target's frame_end, the
+   last frame at full strength) at three particle sizes (0.7, 0.5, 0.4 mm) and two values
+   each of control_spacing and k_ctl (one changed at a time), wall time beside inside, coverage,
+   Chamfer (mean, p95) and t90 at the last frame run.
 Figures go to bench/out/control.json and bench/out/control.png.
 """
 
@@ -20,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -116,7 +118,7 @@ def shape_run(overrides: list[str], frames: int | None) -> dict:
         for o in overrides:
             cmd += ["--set", o]
         t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, cwd=ROOT)
+        subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)  # its summary: the table has it
         wall = time.perf_counter() - t0
         recs = [json.loads(ln) for ln in (Path(tmp) / "stats.jsonl").read_text().splitlines()]
     m = recs[-1]["targets"][0]
@@ -124,10 +126,16 @@ def shape_run(overrides: list[str], frames: int | None) -> dict:
             **{k: m[k] for k in ("inside", "coverage", "chamfer_mean", "chamfer_p95", "t90")}}
 
 
+def hold_frames() -> int:
+    """Frames of shots/shape.toml from its first to its target's frame_end (the last frame held)."""
+    shot = tomllib.loads(SHAPE.read_text())
+    return shot["targets"][0]["frame_end"] - shot["shot"]["frame_start"]
+
+
 def main(argv=None):
     argv = list(argv if argv is not None else sys.argv[1:])
     quick = "--quick" in argv
-    frames = int(argv[argv.index("--frames") + 1]) if "--frames" in argv else (12 if quick else None)
+    frames = int(argv[argv.index("--frames") + 1]) if "--frames" in argv else (12 if quick else hold_frames())
     OUT.mkdir(exist_ok=True)
     result = {}
     print("control cost per substep, ~14k air particles in a box target sized to their air (median of 7)")
@@ -141,7 +149,7 @@ def main(argv=None):
         + [[f"targets[0].k_ctl={k}"] for k in (20.0, 150.0)]
     if quick:
         variants = variants[:1]
-    print(f"\nshots/shape.toml, {frames or 'all'} frames: wall time beside the shape error at the last frame")
+    print(f"\nshots/shape.toml, frames 1-{1 + frames}: wall time beside the shape error at the last of them")
     print("  variant                               wall s  particles  inside  coverage  chamfer mm (p95)   t90 s")
     result["shape"] = []
     for v in variants:
