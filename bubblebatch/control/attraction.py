@@ -198,8 +198,10 @@ class AttractionField:
         field = np.zeros((*lat.dims, 3))
         if len(nodes):
             vals = np.empty((len(nodes), 3))
+            # threaded whatever the node count: each node sums ~(2 h / cell)^3 cells of control particles
             attraction_at_nodes(nodes, lat.origin, lat.ds, self.ctrl, beta, self.start, self.order, self.cdims,
-                                self.cell, self.h_world / scale, scale, (self.spacing * scale) ** 3, vals)
+                                self.cell, self.h_world / scale, scale, (self.spacing * scale) ** 3, vals,
+                                parallel=True)
             field[nodes[:, 0], nodes[:, 1], nodes[:, 2]] = vals
         fa = np.empty((len(air_local), 3))
         if len(air_local):

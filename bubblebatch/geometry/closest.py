@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import prange
 
 from ..jit import kernel
 
@@ -150,30 +149,26 @@ def closest_triangles(tris: np.ndarray, origin: np.ndarray, dx: float, shape, ba
     return tri
 
 
-@kernel(parallel="auto")
-def closest_points(points, tris, tri, origin, dx, out):
-    """Closest mesh point (n, 3) of each point: the nearest of the closest points on the triangles of the
+@kernel
+def nearest_point(px, py, pz, tris, tri, origin, dx):
+    """Closest mesh point to (px, py, pz): the nearest of the closest points on the triangles of the
     2 x 2 x 2 cells around it (clamped to the grid, so a point beyond it reads its border cells)."""
     nx, ny, nz = tri.shape
-    for s in prange(points.shape[0]):
-        px, py, pz = points[s, 0], points[s, 1], points[s, 2]
-        i0 = min(max(int(math.floor((px - origin[0]) / dx - 0.5)), 0), max(nx - 2, 0))
-        j0 = min(max(int(math.floor((py - origin[1]) / dx - 0.5)), 0), max(ny - 2, 0))
-        k0 = min(max(int(math.floor((pz - origin[2]) / dx - 0.5)), 0), max(nz - 2, 0))
-        best = np.inf
-        bx, by, bz = px, py, pz
-        for c in range(8):
-            i = min(i0 + (c & 1), nx - 1)
-            j = min(j0 + ((c >> 1) & 1), ny - 1)
-            k = min(k0 + ((c >> 2) & 1), nz - 1)
-            t = tri[i, j, k]
-            if t < 0:
-                continue
-            qx, qy, qz = closest_point_on_triangle(px, py, pz, tris[t])
-            d = (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
-            if d < best:
-                best = d
-                bx, by, bz = qx, qy, qz
-        out[s, 0] = bx
-        out[s, 1] = by
-        out[s, 2] = bz
+    i0 = min(max(int(math.floor((px - origin[0]) / dx - 0.5)), 0), max(nx - 2, 0))
+    j0 = min(max(int(math.floor((py - origin[1]) / dx - 0.5)), 0), max(ny - 2, 0))
+    k0 = min(max(int(math.floor((pz - origin[2]) / dx - 0.5)), 0), max(nz - 2, 0))
+    best = np.inf
+    bx, by, bz = px, py, pz
+    for c in range(8):
+        i = min(i0 + (c & 1), nx - 1)
+        j = min(j0 + ((c >> 1) & 1), ny - 1)
+        k = min(k0 + ((c >> 2) & 1), nz - 1)
+        t = tri[i, j, k]
+        if t < 0:
+            continue
+        qx, qy, qz = closest_point_on_triangle(px, py, pz, tris[t])
+        d = (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
+        if d < best:
+            best = d
+            bx, by, bz = qx, qy, qz
+    return bx, by, bz
