@@ -86,7 +86,7 @@ SECTIONS: tuple[Section, ...] = (
            choices=("pls", "levelset")),
         _k("reseed_interval", "int", 20, "substeps", "particle level set reseeding interval (0: never)",
            lo=0, hi=1_000_000),
-        _k("volume_control", "float", 20.0, "1/s", "gain of the volume control (Kim et al. 2007): a divergence "
+        _k("volume_control", "float", 60.0, "1/s", "gain of the volume control (Kim et al. 2007): a divergence "
            "source in the pressure solve drives the water volume back to its start, less what left through an "
            "open top (0: off)", lo=0, hi=1000),
         _k("density", "float", 998.2, "kg/m^3", "water density", lo=1, hi=20000),

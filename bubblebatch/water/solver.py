@@ -52,7 +52,7 @@ from .grid import (
 )  # fmt: skip
 
 SURFACES = ("pls", "levelset")
-VOLUME_GAIN = 20.0  # 1/s: the volume control's default gain k (volume.VolumeControl)
+VOLUME_GAIN = 60.0  # 1/s: the volume control's default gain k (volume.VolumeControl)
 MAX_GUESS_RATIO = 2.0  # the pressure guess looks at most two of the last substep's lengths ahead
 
 

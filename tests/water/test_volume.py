@@ -138,10 +138,11 @@ def _worst(frames):
 
 
 def test_the_volume_control_holds_a_coarse_dam_break_to_1_percent_over_3_s():
-    # the goal is 1 % at every frame; measured 1.13 % at 2 cm (a frame after a sudden loss at about 1 s),
-    # so 1.5 % here: the surface alone lost 23 % before the deletion of deep-escaped particles
+    # measured 0.71 % at the default gain of 60 /s; at 20 /s 1.13 % (a frame after a sudden loss at about
+    # 1.3 s, which the loop took longer to make up); the surface alone lost 23 % before the deletion of
+    # deep-escaped particles
     frames = _dam_break(0.02, 3.0)
-    assert _worst(frames) <= 0.015
+    assert _worst(frames) <= 0.01
     assert frames[-1, 1] < 1.0  # some of the run-up left through the open top, and the target follows it
 
 
