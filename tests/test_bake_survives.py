@@ -424,3 +424,31 @@ def test_the_speed_bound_is_on_bubbles_and_a_lone_flung_particle_passes_below_fi
     assert fastest_bubble(p, 8) == pytest.approx(12.0)
     with pytest.raises(FrameDiverged, match="a bubble moves at 12 m/s"):
         guard.check_particles(state)
+
+
+def test_the_water_speed_bound_is_on_the_water_below_its_surface_layer_and_spray_passes_below_five_times_it():
+    from bubblebatch.model.state import Clock, SimState
+    from bubblebatch.sim.guard import SPRAY_NEIGHBOURS, FrameDiverged, SubstepGuard
+
+    class Water:  # a stage that bounds its speed (model.stage.BoundsSpeed): its fastest face, its bulk's
+        name = "water"
+
+        def __init__(self, fastest, bulk):
+            self.fastest, self.bulk = fastest, bulk
+
+        def max_speed(self):
+            return self.fastest
+
+        def bulk_speed(self, min_neighbours):
+            assert min_neighbours == SPRAY_NEIGHBOURS
+            return self.bulk
+
+    state = SimState(Clock(1, 0.0))
+    guard = SubstepGuard({"max_substeps": 10, "min_dt": 0.0, "on_substep_limit": "stop", "max_speed": 10.0}, 27)
+    guard.check_substep(state, [Water(28.0, 4.0)])  # a corner jet at 28 m/s over water at 4 m/s
+    with pytest.raises(FrameDiverged, match="the water moves at 12 m/s"):
+        guard.check_substep(state, [Water(28.0, 12.0)])
+    with pytest.raises(FrameDiverged, match="the water moves at 51 m/s, above 5 x"):
+        guard.check_substep(state, [Water(51.0, 4.0)])
+    with pytest.raises(FrameDiverged, match="NaN"):
+        guard.check_substep(state, [Water(float("nan"), 4.0)])

@@ -62,6 +62,10 @@ class BoundsSpeed(Protocol):
     def max_speed(self) -> float:
         """The largest speed in the stage's own arrays after its last step (m/s; NaN if they went bad)."""
 
+    def bulk_speed(self, min_neighbours: int) -> float:
+        """The largest speed away from spray: on the faces of water cells with at least ``min_neighbours``
+        water cells among their 26 neighbours (m/s)."""
+
 
 class StepControl:
     """The run loop's hold on the substeps a stage takes inside its own step (the bubbles' subcycle

@@ -5,9 +5,11 @@ whose stability limit falls below solver.min_dt, stops the run (GuardStopped, na
 limit was the smallest), or with solver.on_substep_limit = "warn" is only reported, once a frame.
 
 Divergence: a bubble (the volume-weighted velocity of the particles sharing its id) or the water faster
-than solver.max_speed, a lone particle or a fragment of fewer than SPRAY_PARTICLES particles faster than
-SPRAY_FACTOR times it, or NaN/Inf anywhere, raises FrameDiverged (single SPH particles flung out where a
-bubble bursts or merges pass the bound for a few substeps without the run diverging). The loop then
+than solver.max_speed, a lone particle or a fragment of fewer than SPRAY_PARTICLES particles, or water
+spray (the faces of water cells with fewer than SPRAY_NEIGHBOURS water cells among their 26 neighbours),
+faster than SPRAY_FACTOR times it, or NaN/Inf anywhere, raises FrameDiverged (single SPH particles flung
+out where a bubble bursts or merges, and a one- or two-cell jet thrown up where a wave meets a corner,
+pass the bound for a few substeps without the run diverging). The loop then
 restores the last good frame and redoes it with the stages' stability limits scaled by ``dt_scale``
 = 1/2 per retry (which halves every CFL number alike).
 """
@@ -36,6 +38,7 @@ class FrameDiverged(Exception):
 
 
 SPRAY_PARTICLES = 8   # a bubble of fewer particles is a fragment, held to the spray bound
+SPRAY_NEIGHBOURS = 18  # fewer water cells among its 26 neighbours: spray or the surface layer (a flat one has 17)
 SPRAY_FACTOR = 5.0    # the spray bound: this many times solver.max_speed
 
 
@@ -122,9 +125,14 @@ class SubstepGuard(StepControl):
                 v = s.max_speed()
                 if not math.isfinite(v):
                     raise FrameDiverged(self.frame, s.name, f"the {s.name} velocities became NaN/Inf")
-                if v > self.max_speed:
+                if v > SPRAY_FACTOR * self.max_speed:
                     raise FrameDiverged(self.frame, s.name, f"the {s.name} moves at {v:.3g} m/s, above "
-                                                            f"solver.max_speed = {self.max_speed:g} m/s")
+                                                            f"{SPRAY_FACTOR:g} x solver.max_speed = {self.max_speed:g} m/s")
+                if v > self.max_speed:  # only then can the water away from its spray be that fast
+                    bulk = s.bulk_speed(SPRAY_NEIGHBOURS)
+                    if bulk > self.max_speed:
+                        raise FrameDiverged(self.frame, s.name, f"the {s.name} moves at {bulk:.3g} m/s, above "
+                                                                f"solver.max_speed = {self.max_speed:g} m/s")
 
     def check_frame(self, state: SimState, stages) -> None:
         """At the end of the frame: every stage's own arrays are finite, besides the substep checks."""

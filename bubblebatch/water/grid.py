@@ -417,29 +417,56 @@ def fill_tiles(q: np.ndarray, value: float, tiles: np.ndarray, cell_shape) -> No
 
 
 @kernel(parallel=True)
-def _water_face_speed(u, v, w, phi, out):
-    # max |face velocity| over the faces with water on at least one side, per i-slab
-    nx, ny, nz = phi.shape
+def _water_face_speed(u, v, w, wet, out):
+    # max |face velocity| over the faces with a ``wet`` cell on at least one side, per i-slab
+    nx, ny, nz = wet.shape
     for i in prange(nx + 1):
         m = 0.0
         for j in range(ny + 1):
             for k in range(nz + 1):
                 if j < ny and k < nz:
-                    if (i < nx and phi[i, j, k] < 0.0) or (i > 0 and phi[i - 1, j, k] < 0.0):
+                    if (i < nx and wet[i, j, k]) or (i > 0 and wet[i - 1, j, k]):
                         m = max(m, abs(u[i, j, k]))
                 if i < nx and k < nz:
-                    if (j < ny and phi[i, j, k] < 0.0) or (j > 0 and phi[i, j - 1, k] < 0.0):
+                    if (j < ny and wet[i, j, k]) or (j > 0 and wet[i, j - 1, k]):
                         m = max(m, abs(v[i, j, k]))
                 if i < nx and j < ny:
-                    if (k < nz and phi[i, j, k] < 0.0) or (k > 0 and phi[i, j, k - 1] < 0.0):
+                    if (k < nz and wet[i, j, k]) or (k > 0 and wet[i, j, k - 1]):
                         m = max(m, abs(w[i, j, k]))
         out[i] = m
 
 
-def max_water_speed(u, v, w, phi) -> float:
-    """Largest |face velocity| (m/s) on faces touching water (max is exact, so thread-count independent)."""
+@kernel(parallel=True)
+def _bulk_water(phi, min_neighbours, out):
+    # water cells (phi < 0) with at least min_neighbours water cells among their 26 neighbours
+    nx, ny, nz = phi.shape
+    for i in prange(nx):
+        for j in range(ny):
+            for k in range(nz):
+                out[i, j, k] = False
+                if not phi[i, j, k] < 0.0:
+                    continue
+                count = -1  # the cell itself
+                for a in range(max(i - 1, 0), min(i + 2, nx)):
+                    for b in range(max(j - 1, 0), min(j + 2, ny)):
+                        for c in range(max(k - 1, 0), min(k + 2, nz)):
+                            if phi[a, b, c] < 0.0:
+                                count += 1
+                out[i, j, k] = count >= min_neighbours
+
+
+def max_water_speed(u, v, w, phi, min_neighbours: int = 0) -> float:
+    """Largest |face velocity| (m/s) on faces touching water (max is exact, so thread-count independent);
+    with ``min_neighbours`` > 0, touching water cells that have at least that many water cells among their
+    26 neighbours, so that the faces of drops, filaments and one-cell sheets are left out."""
+    phi = np.ascontiguousarray(phi, np.float64)
+    if min_neighbours > 0:
+        wet = np.empty(phi.shape, np.bool_)
+        _bulk_water(phi, int(min_neighbours), wet)
+    else:
+        wet = phi < 0.0
     out = np.zeros(phi.shape[0] + 1)
-    _water_face_speed(u, v, w, np.ascontiguousarray(phi, np.float64), out)
+    _water_face_speed(u, v, w, wet, out)
     return float(out.max()) if out.size else 0.0
 
 

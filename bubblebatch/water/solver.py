@@ -282,6 +282,11 @@ class WaterSolver:
         s = self.settings
         return cfl_dt(self._max_speed, s.dx, s.cfl, s.gravity)
 
+    def bulk_speed(self, min_neighbours: int) -> float:
+        """Largest face speed (m/s) of the water cells with at least ``min_neighbours`` water cells among
+        their 26 neighbours (``grid.max_water_speed``): the water's speed with its spray left out."""
+        return max_water_speed(*self.grid.faces(), self._phi, min_neighbours)
+
     def _update_active(self) -> np.ndarray:
         """The active tiles of the current φ; faces of tiles that left the set are reset to zero."""
         shape = self.settings.shape

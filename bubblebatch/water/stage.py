@@ -79,6 +79,10 @@ class WaterStage:
         """The largest water face speed after the last step (m/s), as its CFL limit saw it."""
         return float(self.solver.last_stats(volume=False)["max_speed"])
 
+    def bulk_speed(self, min_neighbours: int) -> float:
+        """The largest face speed of water cells with at least ``min_neighbours`` water neighbours (m/s)."""
+        return self.solver.bulk_speed(min_neighbours)
+
     def finite(self) -> bool:
         s = self.solver
         return bool(np.isfinite(s.phi).all() and all(np.isfinite(a).all() for a in (s.u, s.v, s.w)))

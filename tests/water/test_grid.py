@@ -114,6 +114,22 @@ def test_max_water_speed_reads_only_faces_touching_water():
     assert G.max_water_speed(u, v, w, phi) == 3.0
 
 
+def test_the_bulk_water_speed_leaves_out_spray_and_the_surface_layer():
+    """A 6-cell cube of water with a one-cell jet rising from its top: the jet's faces and the top layer's
+    count in the plain maximum only; a face inside the cube counts in both."""
+    n = 12
+    u, v, w = np.zeros((n + 1, n, n)), np.zeros((n, n + 1, n)), np.zeros((n, n, n + 1))
+    phi = np.ones((n, n, n))
+    phi[2:8, 0:6, 2:8] = -1.0      # the cube, resting on the floor
+    phi[5, 6:10, 5] = -1.0         # the jet above it
+    v[5, 8, 5] = 20.0              # inside the jet
+    v[3, 6, 3] = 7.0               # the cube's top face, above its surface layer
+    u[5, 3, 5] = -4.0              # deep inside the cube
+    assert G.max_water_speed(u, v, w, phi) == 20.0
+    assert G.max_water_speed(u, v, w, phi, 18) == 4.0
+    assert G.max_water_speed(u, v, w, phi, 27) == 0.0  # no cell has more than 26 neighbours
+
+
 # ---------------------------------------------------------------------------------------------------
 # Extrapolation
 # ---------------------------------------------------------------------------------------------------
