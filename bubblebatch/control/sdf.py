@@ -7,10 +7,11 @@ rays; OpenVDB's mesh-to-level-set is slower on target-sized meshes and less exac
 to its band) and the index of the triangle nearest their centres (``geometry.closest``). At a point p,
 q is the nearest of the exact closest points on the triangles of the 2 x 2 x 2 cells around
 p; then |φ(p)| = |p - q|, its sign is that of the trilinear φ, and the unit gradient is
-n = sign (p - q)/|p - q|. Inside (trilinear φ < 0) every caller needs only the sign (α of eq. (5) is 0
-there), so φ is the trilinear level set's own and n = 0, and no closest point is sought. So the pull -n points at the nearest surface point itself, also across
+n = sign (p - q)/|p - q|. So the pull -n points at the nearest surface point itself, also across
 medial surfaces (where a gradient on a grid would blend two directions). Beyond the grid, the border
 cells' triangles stand in, so the control pulls toward the target from anywhere in the domain.
+Inside (trilinear φ < 0) every caller needs only the sign (α of eq. (5) is 0 there), so φ is the
+trilinear level set's own and n = 0, and no closest point is sought.
 """
 
 from __future__ import annotations

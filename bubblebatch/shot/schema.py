@@ -106,7 +106,8 @@ SECTIONS: tuple[Section, ...] = (
            "or dt falls below min_dt: stop the run (checkpointing the last good frame) or only warn in the log "
            "and stats", choices=("stop", "warn")),
         _k("max_speed", "float", 10.0, "m/s", "physical bound on a bubble's or the water's speed (a lone particle or "
-           "a fragment of under 8 particles may reach 5 times it): a frame that passes it, or turns NaN/Inf, is "
+           "a fragment of under 8 particles, and water cells with under 18 of 26 neighbours water, may reach 5 "
+           "times it): a frame that passes it, or turns NaN/Inf, is "
            "redone with the CFL numbers halved", lo=0, lo_open=True, hi=1e6),
         _k("retries", "int", 2, "", "times a diverged frame is redone (each with the CFL numbers halved again) "
            "before the run stops as failed", lo=0, hi=20),

@@ -5,11 +5,11 @@ whose stability limit falls below solver.min_dt, stops the run (GuardStopped, na
 limit was the smallest), or with solver.on_substep_limit = "warn" is only reported, once a frame.
 
 Divergence: a bubble (the volume-weighted velocity of the particles sharing its id) or the water faster
-than solver.max_speed, a lone particle or a fragment of fewer than SPRAY_PARTICLES particles, or water
-spray (the faces of water cells with fewer than SPRAY_NEIGHBOURS water cells among their 26 neighbours),
-faster than SPRAY_FACTOR times it, or NaN/Inf anywhere, raises FrameDiverged (single SPH particles flung
-out where a bubble bursts or merges, and a one- or two-cell jet thrown up where a wave meets a corner,
-pass the bound for a few substeps without the run diverging). The loop then
+than solver.max_speed, a lone particle or a fragment of fewer than SPRAY_PARTICLES particles, or the
+water's spray and surface layer (faces touching only water cells with fewer than SPRAY_NEIGHBOURS water
+cells among their 26 neighbours) faster than SPRAY_FACTOR times it, or NaN/Inf anywhere, raises
+FrameDiverged (single SPH particles flung out where a bubble bursts or merges, and a film thinner than a
+cell thrown up a corner by a wave, pass the bound for a few substeps without the run diverging). The loop then
 restores the last good frame and redoes it with the stages' stability limits scaled by ``dt_scale``
 = 1/2 per retry (which halves every CFL number alike).
 """
