@@ -21,7 +21,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +30,7 @@ from bubblebatch.sim.plan import bubble_stage
 from bubblebatch.model.particles import AirParticles
 from bubblebatch.model.state import Clock, SimState
 from bubblebatch.model.water_field import StillWater
-from bubblebatch.shot.load import parse_shot_text
+from bubblebatch.shot.load import load_shot, parse_shot_text
 
 OUT = Path(__file__).parent / "out"
 ROOT = Path(__file__).parents[1]
@@ -128,8 +127,8 @@ def shape_run(overrides: list[str], frames: int | None) -> dict:
 
 def hold_frames() -> int:
     """Frames of shots/shape.toml from its first to its target's frame_end (the last frame held)."""
-    shot = tomllib.loads(SHAPE.read_text())
-    return shot["targets"][0]["frame_end"] - shot["shot"]["frame_start"]
+    cfg = load_shot(SHAPE).cfg
+    return cfg["targets"][0]["frame_end"] - cfg["shot"]["frame_start"]
 
 
 def main(argv=None):

@@ -8,6 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from bubblebatch.cli.main import cli
+from bubblebatch.shot import load_shot
 
 SHOTS = sorted((Path(__file__).parents[1] / "shots").glob("*.toml"))
 
@@ -16,8 +17,6 @@ SHOTS = sorted((Path(__file__).parents[1] / "shots").glob("*.toml"))
 def test_shot_runs_a_frame(shot, tmp_path):
     r = CliRunner().invoke(cli, ["validate", str(shot)])
     assert r.exit_code == 0, r.output
-    from bubblebatch.shot import load_shot
-
     start = load_shot(shot).cfg["shot"]["frame_start"]
     out = tmp_path / shot.stem
     r = CliRunner().invoke(cli, ["-q", "simulate", str(shot), "--out", str(out), "--frames", f"{start}:{start + 1}"])
@@ -32,7 +31,5 @@ def test_shot_runs_to_its_last_frame(shot, tmp_path):
     out = tmp_path / shot.stem
     r = CliRunner().invoke(cli, ["-q", "simulate", str(shot), "--out", str(out)])
     assert r.exit_code == 0, r.output
-    from bubblebatch.shot import load_shot
-
     shot_cfg = load_shot(shot).cfg["shot"]
     assert len(list((out / "cache").glob("*.h5"))) == shot_cfg["frame_end"] - shot_cfg["frame_start"] + 1
