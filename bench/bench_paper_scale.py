@@ -63,16 +63,16 @@ grids = []
 checkpoint_every = 1000
 """
 
-# Time-step settings compared with the default (overrides of the solver and bubble keys), and the paper's
-# bubble shape (no shape term) beside the default Wellek shape matching.
+# Time-step settings compared with the default (the implicit pressure at cfl 2, force_cfl 1), as overrides
+# of the solver and bubble keys: the paper's explicit eq. (3) at its own defaults (cfl 0.5, force_cfl 0.25)
+# and at larger steps, the paper's bubble shape (no shape term) beside the default Wellek shape matching.
 VARIANTS = {
     "default": [],
     "shape_paper": ['bubbles.shape="paper"'],
-    "cfl_1+force_1": ["solver.cfl=1.0", "solver.force_cfl=1.0"],
-    "implicit": ["bubbles.pressure=implicit"],
-    "implicit+force_1": ["bubbles.pressure=implicit", "solver.force_cfl=1.0"],
-    "implicit+cfl_1+force_1": ["bubbles.pressure=implicit", "solver.cfl=1.0", "solver.force_cfl=1.0"],
-    "implicit+cfl_2+force_1": ["bubbles.pressure=implicit", "solver.cfl=2.0", "solver.force_cfl=1.0"],
+    "implicit+cfl_1": ["solver.cfl=1.0"],
+    "implicit+cfl_0.5+force_0.25": ["solver.cfl=0.5", "solver.force_cfl=0.25"],
+    "paper": ["bubbles.pressure=paper"],
+    "paper+cfl_1+force_1": ["bubbles.pressure=paper", "solver.cfl=1.0", "solver.force_cfl=1.0"],
 }
 
 

@@ -100,7 +100,9 @@ def test_info_on_a_folder_with_only_the_run_files_speaks_in_words(tiny_shot, tmp
 # -- the substep guard --------------------------------------------------------------------------------------
 # Bubbles of ~800 g: the force limit on dt collapses. (Their speed would trip solver.max_speed first; the
 # bound is lifted so that the guard is what stops them.)
-COLLAPSING = ["--set", "water.gravity=100", "--set", "bubbles.added_mass=0", "--set", "solver.max_speed=1e6"]
+# the paper's explicit eq. (3) at 100 g without added mass: its stiffness collapses the stable step
+COLLAPSING = ["--set", "water.gravity=100", "--set", "bubbles.added_mass=0", "--set", "solver.max_speed=1e6",
+              "--set", "bubbles.pressure=paper"]
 
 
 def test_the_collapsing_shot_stops_within_a_second_of_simulation(tiny_shot, tmp_path, substep_counter):
@@ -227,11 +229,15 @@ def test_a_frame_that_stays_nan_fails_after_its_retries_with_the_last_good_frame
     assert np.isfinite(good.particles.v).all()
 
 
-def test_cohesion_1000_trips_the_speed_bound(tiny_shot, tmp_path):
+def test_cohesion_1000_trips_the_speed_bound_of_the_explicit_pressure(tiny_shot, tmp_path):
     from bubblebatch.sim.guard import fastest_bubble
 
     out = tmp_path / "fast"
-    r = invoke("simulate", str(tiny_shot), "--out", str(out), "--set", "bubbles.cohesion=1000")
+    # the paper's explicit eq. (3) rings up under a cohesion 1000 times its pressure; the implicit one holds
+    r = invoke("simulate", str(tiny_shot), "--out", str(tmp_path / "held"), "--set", "bubbles.cohesion=1000")
+    assert r.exit_code == 0, r.output
+    r = invoke("simulate", str(tiny_shot), "--out", str(out), "--set", "bubbles.cohesion=1000",
+               "--set", "bubbles.pressure=paper")
     assert r.exit_code == EXIT_FAILED, r.output
     (line,) = error_lines(r)
     assert "solver.max_speed = 10 m/s (the bubbles stage), after 2 retries" in line, line

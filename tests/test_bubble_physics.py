@@ -78,9 +78,16 @@ def test_upper_surface_drag_makes_an_ellipsoid_aligned_with_the_velocity_and_omn
     assert aspect_omni > aspect + 0.2, (aspect, aspect_omni)
 
 
-def test_two_touching_bubbles_merge_into_one_cluster_with_one_id():
-    # two 5 mm bubbles whose spheres touch: cohesion pulls them together into one
-    state, stage = bubbles_at([[0, 0.02, 0], [0.005, 0.02, 0]], [5.0, 5.0], ["water.gravity=0"])
+@pytest.mark.parametrize("pressure", ["implicit", "paper"])
+def test_two_touching_bubbles_merge_into_one_cluster_with_one_id(pressure):
+    # two 5 mm bubbles 4.8 mm apart: their nearest particles are 1.8 spacings apart, inside the cohesion's
+    # reach (the support, 2 spacings) and outside the cluster link (1.5), so cohesion must pull them into one
+    state, stage = bubbles_at([[0, 0.02, 0], [0.0048, 0.02, 0]], [5.0, 5.0],
+                              ["water.gravity=0", f"bubbles.pressure={pressure}"])
+    p = state.particles
+    a = p.bubble == 0
+    gap = np.sqrt(((p.x[a][:, None] - p.x[~a][None]) ** 2).sum(-1)).min() / (2 * p.radius[0])
+    assert 1.5 < gap < 2.0, gap
     assert len(np.unique(state.particles.bubble)) == 2
     advance(state, stage, 0.05)
     assert len(np.unique(state.particles.bubble)) == 1

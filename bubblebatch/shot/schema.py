@@ -96,8 +96,9 @@ SECTIONS: tuple[Section, ...] = (
         _k("gravity", "float", 9.81, "m/s^2", "gravitational acceleration, along minus the up axis", lo=0, hi=100),
     )),
     Section("solver", "Time stepping and solver tolerances.", (
-        _k("cfl", "float", 0.5, "", "CFL number: a particle moves at most this many particle radii a substep",
-           lo=0, lo_open=True, hi=5),
+        _k("cfl", "float", None, "", "CFL number: a particle moves at most this many particle radii a substep "
+           "(default: 2, one diameter, with bubbles.pressure = \"implicit\"; 0.5 with \"paper\")",
+           lo=0, lo_open=True, hi=5, optional=True),
         _k("max_substeps", "int", 2000, "", "substeps a frame may take: past it the substep guard stops the run "
            "(or warns, see on_substep_limit)", lo=1, hi=1_000_000),
         _k("min_dt", "float", 1e-6, "s", "floor of the stable substep: below it the substep guard stops the run "
@@ -114,10 +115,10 @@ SECTIONS: tuple[Section, ...] = (
         _k("min_substeps", "int", 1, "", "substeps every frame takes at least", lo=1, hi=10_000),
         _k("water_cfl", "float", 1.0, "", "CFL number of the water grid: a water face moves at most this many "
            "cells a substep", lo=0, lo_open=True, hi=4),
-        _k("force_cfl", "float", 0.25, "", "substep limit from forces: dt ≤ force_cfl·sqrt(r/|a|max), a the bubbles' "
+        _k("force_cfl", "float", None, "", "substep limit from forces: dt ≤ force_cfl·sqrt(r/|a|max), a the bubbles' "
            "explicit accelerations (with bubbles.pressure = \"implicit\", those of every term but the pressure and "
-           "cohesion)",
-           lo=0, lo_open=True, hi=2),
+           "cohesion; default 1 there, 0.25 with \"paper\")",
+           lo=0, lo_open=True, hi=2, optional=True),
         _k("pressure_tolerance", "float", 1e-6, "", "relative residual at which the water pressure solve stops",
            lo=1e-14, hi=0.1),
         _k("pressure_max_iterations", "int", 200, "", "iteration cap of the water pressure solve", lo=1, hi=100_000),
@@ -130,9 +131,9 @@ SECTIONS: tuple[Section, ...] = (
         _k("max_particles_per_bubble", "int", 20_000, "", "refuse a shot whose largest emitted bubble would pack "
            "more particles than this", lo=1, hi=100_000_000),
         _k("pressure_k", "float", 500.0, "m^2/s^2", "pressure stiffness k of P = k rho, eq. (3)", lo=0, hi=1e6),
-        _k("pressure", "str", "paper", "", "time integration of the eq. (3) pressure: the paper's explicit force, or "
-           "implicit (pressure and cohesion by linearised backward Euler, solved by conjugate gradients), stable at "
-           "substeps many times the explicit limit", choices=("paper", "implicit")),
+        _k("pressure", "str", "implicit", "", "time integration of the eq. (3) pressure: implicit (pressure and "
+           "cohesion by linearised backward Euler, solved by conjugate gradients), stable at substeps many times "
+           "the explicit limit, or the paper's explicit force", choices=("paper", "implicit")),
         _k("implicit_tolerance", "float", 1e-2, "", "implicit pressure: the conjugate-gradient solve stops when its "
            "residual falls to this fraction of the explicit update's", lo=1e-12, hi=1),
         _k("implicit_max_iterations", "int", 50, "", "implicit pressure: conjugate-gradient iterations a substep may "

@@ -20,6 +20,11 @@ from .schema import REQUIRED, SECTION_BY_NAME, SECTIONS, Key, Section
 # tests/water/test_solver.py checks the 128³ peak against it.
 BYTES_PER_CELL = 190
 
+# solver.cfl and solver.force_cfl when the shot gives none, by bubbles.pressure: the implicit pressure is
+# stable at one particle diameter a substep with the force limit read from the explicit terms only; the
+# paper's explicit eq. (3) rings up past these and needs a quarter of them.
+STEP_DEFAULTS = {"implicit": {"cfl": 2.0, "force_cfl": 1.0}, "paper": {"cfl": 0.5, "force_cfl": 0.25}}
+
 
 def _show(value: Any) -> str:
     text = repr(value)
@@ -192,8 +197,18 @@ def validate_document(doc: dict, shot_dir: Path) -> tuple[dict, list[str]]:
                 problems.append(f"{sec.name}: must be a table, written [{sec.name}]")
                 raw = {}
             cfg[sec.name] = _validate_table(sec, sec.name, raw, problems, bad)
+    _fill_step_defaults(cfg)
     _check_relations(cfg, shot_dir, problems, bad)
     return cfg, problems
+
+
+def _fill_step_defaults(cfg: dict) -> None:
+    """solver.cfl and solver.force_cfl from STEP_DEFAULTS where the shot left them out."""
+    mode = cfg["bubbles"]["pressure"]
+    defaults = STEP_DEFAULTS[mode if mode in ("paper", "implicit") else "implicit"]  # a bad one is reported
+    for key, value in defaults.items():
+        if cfg["solver"][key] is None:
+            cfg["solver"][key] = value
 
 
 def _inside(p, lo, hi) -> bool:
