@@ -29,7 +29,8 @@ _BASIS = np.zeros((6, 3, 3))
 for _p, (_a, _b) in enumerate([(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]):
     _BASIS[_p, _a, _b] = _BASIS[_p, _b, _a] = 1.0
 EXPLICIT_LIMIT = 1.0  # omega dt past which a bubble's spring is taken implicitly (explicit stability: 1.24)
-MIN_GRAM = 1e-12  # a bubble whose Gram matrix is this ill-conditioned (a line or a plane) gets no implicit part
+MIN_GRAM = 1e-12  # a Cholesky pivot this small against the Gram matrix's largest diagonal entry (a bubble on a
+# line or a plane) leaves the bubble without an implicit part
 
 
 @kernel
@@ -57,6 +58,66 @@ def apply_matrices(mat, comp, offset):
     return out
 
 
+@kernel
+def inverse_grams(cov, basis, k, min_pivot):
+    """Per bubble, the Gram matrix G_pq = tr(E_p E_q C) of the affine fit (C = sum_i m_i d_i d_i^T, E_p the
+    symmetric basis) and its inverse by Cholesky; returns (G^-1 (nc, 6, 6), ok (nc,)), ok where k > 0 and
+    every pivot^2 exceeds min_pivot times G's largest diagonal entry (zeros where not ok)."""
+    nc = cov.shape[0]
+    inv = np.zeros((nc, 6, 6))
+    ok = np.zeros(nc, np.bool_)
+    g = np.empty((6, 6))
+    low = np.empty((6, 6))
+    for c in range(nc):
+        if k[c] <= 0.0:
+            continue
+        for p in range(6):
+            for q in range(6):
+                acc = 0.0
+                for a in range(3):
+                    for b in range(3):
+                        eq_c = 0.0  # (E_q C)[b, a]
+                        for t in range(3):
+                            eq_c += basis[q, b, t] * cov[c, t, a]
+                        acc += basis[p, a, b] * eq_c
+                g[p, q] = acc
+        top = 0.0
+        for p in range(6):
+            top = max(top, g[p, p])
+        good = top > 0.0
+        for j in range(6):  # G = L L^T
+            if not good:
+                break
+            d = g[j, j]
+            for t in range(j):
+                d -= low[j, t] * low[j, t]
+            if d <= min_pivot * top:
+                good = False
+                break
+            low[j, j] = np.sqrt(d)
+            for i in range(j + 1, 6):
+                acc = g[i, j]
+                for t in range(j):
+                    acc -= low[i, t] * low[j, t]
+                low[i, j] = acc / low[j, j]
+        if not good:
+            continue
+        ok[c] = True
+        for col in range(6):  # G^-1 e_col: forward then back substitution
+            y = np.zeros(6)
+            for i in range(6):
+                acc = 1.0 if i == col else 0.0
+                for t in range(i):
+                    acc -= low[i, t] * y[t]
+                y[i] = acc / low[i, i]
+            for i in range(5, -1, -1):
+                acc = y[i]
+                for t in range(i + 1, 6):
+                    acc -= low[t, i] * inv[c, t, col]
+                inv[c, i, col] = acc / low[i, i]
+    return inv, ok
+
+
 class BubbleSprings:
     """The summed spring rates of one substep, k = omega^2 (1/s^2) and c = 2 zeta omega (1/s) per bubble
     (nc,), and the affine projection Q of the bubbles' particles."""
@@ -71,13 +132,7 @@ class BubbleSprings:
         """Per bubble, the inverse Gram matrix of the affine fit (nc, 6, 6) and whether the bubble is taken
         implicitly (k > 0 and its offsets span 3-D); built on first use, so only for a substep that needs it."""
         cov = self._moment(self.offset)  # sum_i m_i d_i d_i^T per bubble
-        gram = np.einsum("pab,qbc,nca->npq", _BASIS, _BASIS, cov)  # tr(E_p E_q C)
-        eig = np.linalg.eigvalsh(gram) if self.nc else np.zeros((0, 6))
-        ok = (self.k > 0) & (eig[:, 0] > MIN_GRAM * np.maximum(eig[:, -1], 1e-300)) if self.nc else np.zeros(0, bool)
-        gram_inv = np.zeros((self.nc, 6, 6))
-        if ok.any():
-            gram_inv[ok] = np.linalg.inv(gram[ok])
-        return gram_inv, ok
+        return inverse_grams(cov, _BASIS, np.ascontiguousarray(self.k, dtype=float), MIN_GRAM)
 
     def _moment(self, u: np.ndarray) -> np.ndarray:
         """sum_i m_i u_i d_i^T per bubble; (nc, 3, 3)."""
