@@ -65,7 +65,8 @@ checkpoint_every = 1000
 
 # Time-step settings compared with the default (the implicit pressure at cfl 2, force_cfl 1), as overrides
 # of the solver and bubble keys: the paper's explicit eq. (3) at its own defaults (cfl 0.5, force_cfl 0.25)
-# and at larger steps, the paper's bubble shape (no shape term) beside the default Wellek shape matching.
+# and at larger steps, the paper's bubble shape (no shape term, and by default the paper's pressure with it)
+# beside the default Wellek shape matching.
 VARIANTS = {
     "default": [],
     "shape_paper": ['bubbles.shape="paper"'],

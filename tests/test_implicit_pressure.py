@@ -53,7 +53,8 @@ def test_pair_stiffness_is_the_restoring_part_of_the_finite_difference_derivativ
         step = 1e-7 * H
         dphi = (phi(r + step) - phi(r - step)) / (2 * step)
         x = np.array([[r, 0.0, 0.0], [0.0, 0.0, 0.0]])
-        e, coef = ip.pair_coefficients(x, mass / rho, K * rho, support, offsets, indices, c_scale)
+        f, e, coef = ip.pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, K, c_scale)
+        assert np.array_equal(f, _internal_force(x, mass, rho, support, offsets, indices))  # the same pass's force
         kt, kr = coef[0, 0], coef[0, 0] + coef[0, 1]
         scale = abs(dphi) + abs(phi(r) / r)
         assert np.allclose(e[0], [1.0, 0.0, 0.0]) and np.allclose(e[1], [-1.0, 0.0, 0.0])
@@ -67,7 +68,7 @@ def test_pair_stiffness_is_the_restoring_part_of_the_finite_difference_derivativ
 
 def test_jacobian_is_symmetric_negative_semidefinite_and_sums_to_zero():
     x, mass, support, o, ix, rho = _cloud()
-    jac = ip.InternalJacobian(x, mass / rho, K * rho, support, o, ix, sph.cohesion_scale(COHESION, K, RHO_AIR))
+    _, jac = ip.InternalJacobian.with_force(x, mass, rho, support, o, ix, K, sph.cohesion_scale(COHESION, K, RHO_AIR))
     rng = np.random.default_rng(1)
     u, w = rng.normal(size=x.shape), rng.normal(size=x.shape)
     ju, jw = jac(u), jac(w)
@@ -77,12 +78,28 @@ def test_jacobian_is_symmetric_negative_semidefinite_and_sums_to_zero():
     assert np.abs(ju.sum(0)).max() <= 1e-12 * scale
 
 
+def test_the_preconditioner_inverts_each_particles_diagonal_block():
+    x, mass, support, o, ix, rho = _cloud()
+    _, jac = ip.InternalJacobian.with_force(x, mass, rho, support, o, ix, K, sph.cohesion_scale(COHESION, K, RHO_AIR))
+    m, dt = np.full(len(x), 5e-7), 2e-3
+    blocks = jac.preconditioner(m, dt)
+    for i in (0, len(x) // 2, len(x) - 1):
+        d = np.empty((3, 3))
+        for a in range(3):  # column a of D_i: (J u)_i for u = the unit vector a at particle i alone
+            u = np.zeros_like(x)
+            u[i, a] = 1.0
+            d[:, a] = jac(u)[i]
+        block = m[i] * np.eye(3) - dt * dt * d
+        assert np.allclose(blocks[i] @ block, np.eye(3), atol=1e-10)
+        assert np.all(np.linalg.eigvalsh(block) > 0)
+
+
 def test_small_step_gives_the_explicit_update_and_momentum_is_kept():
     x, mass, support, o, ix, rho = _cloud()
     f0 = _internal_force(x, mass, rho, support, o, ix)
     inertia = (RHO_AIR + 0.5 * 998.2) * mass / RHO_AIR
     v = np.random.default_rng(2).normal(scale=0.01, size=x.shape)
-    jac = ip.InternalJacobian(x, mass / rho, K * rho, support, o, ix, sph.cohesion_scale(COHESION, K, RHO_AIR))
+    _, jac = ip.InternalJacobian.with_force(x, mass, rho, support, o, ix, K, sph.cohesion_scale(COHESION, K, RHO_AIR))
     rel = []
     for dt in (1e-6, 1e-5):  # dv - dt F / M = O(dt^2): relative to the update, O(dt)
         explicit = dt * f0 / inertia[:, None]
@@ -99,10 +116,14 @@ def test_small_step_gives_the_explicit_update_and_momentum_is_kept():
 def test_same_bits_serial_and_threaded():
     x, mass, support, o, ix, rho = _cloud()
     c = sph.cohesion_scale(COHESION, K, RHO_AIR)
-    e1, c1 = ip.pair_coefficients(x, mass / rho, K * rho, support, o, ix, c, parallel=False)
-    e2, c2 = ip.pair_coefficients(x, mass / rho, K * rho, support, o, ix, c, parallel=True)
+    f1, e1, c1 = ip.pair_forces_and_stiffness(x, mass, rho, support, o, ix, K, c, parallel=False)
+    f2, e2, c2 = ip.pair_forces_and_stiffness(x, mass, rho, support, o, ix, K, c, parallel=True)
     u = np.random.default_rng(3).normal(size=x.shape)
-    assert np.array_equal(e1, e2) and np.array_equal(c1, c2)
+    assert np.array_equal(f1, f2) and np.array_equal(e1, e2) and np.array_equal(c1, c2)
+    assert np.array_equal(f1, _internal_force(x, mass, rho, support, o, ix))
+    m = np.linspace(1.0, 2.0, len(x)) * 1e-6
+    p1 = ip.block_preconditioner(e1, c1, o, m, 1e-6, parallel=False)
+    assert np.array_equal(p1, ip.block_preconditioner(e1, c1, o, m, 1e-6, parallel=True))
     assert np.array_equal(ip.jacobian_product(u, e1, c1, o, ix, parallel=False),
                           ip.jacobian_product(u, e1, c1, o, ix, parallel=True))
 
@@ -154,6 +175,26 @@ def test_a_resting_bubble_at_a_2ms_substep(mode):
     else:
         assert len(p) == 32 and stage.bubble_count == 1
         assert internal < 0.01  # m/s
+
+
+@pytest.mark.xfail(strict=True, reason="known limit: it breaks into ~15 pieces within 10 ms (whole at 1 ms, or with "
+                   "cohesion 0.5); likely cause: backward Euler softens the restoring stiffness it takes "
+                   "(k / (1 + dt^2 k / m)) while the pairs' destabilising part (cohesion past its peak) stays explicit. "
+                   "The Wellek shape's implicit springs hold such bubbles; the paper's shape defaults to the paper's "
+                   "pressure")
+def test_a_resting_3mm_bubble_of_the_papers_shape_stays_whole_at_a_2ms_substep():
+    shot = parse_shot_text(SHOT.replace('diameter_mm = 4.0', 'diameter_mm = 3.0'), Path("implicit.toml"),
+                           ["water.gravity=0", "bubbles.pressure=implicit", 'bubbles.shape="paper"',
+                            "bubbles.implicit_tolerance=1e-4"])
+    state = SimState(Clock(0, 0.0), emitters=new_emitter_states(0, 1))
+    stage = bubble_stage(shot.cfg, StillWater(1, 0.115, []))
+    for k in range(50):
+        stage.prepare(state)
+        stage.step(state, 2e-3)
+        if stage.bubble_count:
+            stage.emitters = []
+        state.clock.substep, state.clock.time = k + 1, (k + 1) * 2e-3
+    assert stage.bubble_count == 1
 
 
 def test_rise_speed_at_a_large_substep_matches_the_paper_step():

@@ -80,7 +80,9 @@ class ForceTerm:
 
 class PressureCohesion(ForceTerm):
     """Eq. (3), f_ij = -V_i V_j (P_i + P_j)(grad W(x_ij, r_i) + grad W(x_ij, r_j))/2, P = k rho, plus the
-    pairwise cohesion pull (``sph.pressure_cohesion_force``)."""
+    pairwise cohesion pull (``sph.pressure_cohesion_force``). With ``bubbles.pressure = "implicit"`` the same
+    pass also gives the force's Jacobian, kept as ``jacobian`` for the stage's implicit step
+    (bubblebatch.bubbles.implicit_pressure)."""
 
     name = "pressure"
 
@@ -88,8 +90,17 @@ class PressureCohesion(ForceTerm):
         self.k = cfg["bubbles"]["pressure_k"]
         self.cohesion = cfg["bubbles"]["cohesion"]
         self.rho_rest = cfg["water"]["air_density"]
+        self.implicit = cfg["bubbles"]["pressure"] == "implicit"
+        self.jacobian = None
 
     def evaluate(self, ctx: ForceContext) -> np.ndarray:
+        if self.implicit:
+            from .implicit_pressure import InternalJacobian  # compiled only for a shot that uses it
+
+            f, self.jacobian = InternalJacobian.with_force(
+                ctx.x, ctx.mass, ctx.rho, ctx.support, ctx.nbrs.offsets, ctx.nbrs.indices, self.k,
+                sph.cohesion_scale(self.cohesion, self.k, self.rho_rest))
+            return f
         return sph.pressure_cohesion_force(ctx.x, ctx.mass, ctx.rho, ctx.support, ctx.nbrs.offsets,
                                            ctx.nbrs.indices, self.k, self.cohesion, self.rho_rest)
 

@@ -29,7 +29,6 @@ import numpy as np
 from numba import prange
 
 from ..jit import kernel
-from . import sph
 from .kernels import cohesion_shape, cubic_dw
 from .springs import BubbleSprings
 
@@ -60,36 +59,52 @@ def cohesion_slope(r, H):
 
 
 @kernel(parallel="auto")
-def pair_coefficients(x, vol, pressure, support, offsets, indices, c_scale):
-    """Per neighbour entry s = (i, j) of the CSR rows: the unit vector e = (x_i - x_j)/r (nnz, 3) and the
-    pair's stiffness across and along e, [kt, kr - kt] (nnz, 2), N/m.
+def pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, k, c_scale):
+    """In one pass over the CSR rows: the eq. (3) + cohesion force (n, 3), N, as
+    ``sph.pressure_cohesion_force`` computes it, and per neighbour entry s = (i, j) the unit vector
+    e = (x_i - x_j)/r (nnz, 3) and the pair's stiffness across and along e, [kt, kr - kt] (nnz, 2), N/m.
 
     A pair's force on i is phi(r) e with phi = -V_i V_j (P_i + P_j)(W'(r, H_i) + W'(r, H_j))/2
-    - c_scale V_i V_j C(r, H_ij)/H_ij^4 (``sph.pressure_cohesion_force`` at fixed volumes and pressures).
-    Its stiffness block d(phi e)/dx_i = phi' e e^T + (phi/r)(I - e e^T) is kept only where it restores:
+    - c_scale V_i V_j C(r, H_ij)/H_ij^4, P = k rho, V = m / rho. Its stiffness block at fixed volumes and
+    pressures, d(phi e)/dx_i = phi' e e^T + (phi/r)(I - e e^T), is kept only where it restores:
     kr = min(phi', 0), kt = min(phi/r, 0) (Choi & Ko 2002), so J is negative semidefinite.
     """
     n = x.shape[0]
+    f = np.zeros((n, 3))
     e = np.empty((indices.shape[0], 3))
     coef = np.empty((indices.shape[0], 2))
     for i in prange(n):
+        vi = mass[i] / rho[i]
+        pi = k * rho[i]
         hi = support[i]
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
         for s in range(offsets[i], offsets[i + 1]):
             j = indices[s]
             d0 = x[i, 0] - x[j, 0]
             d1 = x[i, 1] - x[j, 1]
             d2 = x[i, 2] - x[j, 2]
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            if r <= 0.0:  # coincident particles: no direction, no stiffness
+            if r <= 0.0:  # coincident particles: no force, no direction, no stiffness
                 e[s, 0] = e[s, 1] = e[s, 2] = 0.0
                 coef[s, 0] = coef[s, 1] = 0.0
                 continue
+            vj = mass[j] / rho[j]
             hj = support[j]
             hij = 0.5 * (hi + hj)
-            vv = vol[i] * vol[j]
             h4 = hij * hij * hij * hij
-            pp = pressure[i] + pressure[j]
-            phi = -vv * pp * 0.5 * (cubic_dw(r, hi) + cubic_dw(r, hj)) - c_scale * vv * cohesion_shape(r, hij) / h4
+            vv = vi * vj
+            pp = pi + k * rho[j]
+            dw = 0.5 * (cubic_dw(r, hi) + cubic_dw(r, hj))
+            shape = cohesion_shape(r, hij)
+            # the force, in sph.pressure_cohesion_force's own arithmetic
+            a = -vi * vj * (pi + k * rho[j]) * dw / r
+            a -= c_scale * vi * vj * shape / (hij * hij * hij * hij) / r
+            f0 += a * d0
+            f1 += a * d1
+            f2 += a * d2
+            phi = -vv * pp * dw - c_scale * vv * shape / h4
             dphi = -vv * pp * 0.5 * (cubic_ddw(r, hi) + cubic_ddw(r, hj)) - c_scale * vv * cohesion_slope(r, hij) / h4
             kr = min(dphi, 0.0)
             kt = min(phi / r, 0.0)
@@ -98,13 +113,16 @@ def pair_coefficients(x, vol, pressure, support, offsets, indices, c_scale):
             e[s, 2] = d2 / r
             coef[s, 0] = kt
             coef[s, 1] = kr - kt
-    return e, coef
+        f[i, 0] = f0
+        f[i, 1] = f1
+        f[i, 2] = f2
+    return f, e, coef
 
 
 @kernel(parallel="auto")
 def jacobian_product(u, e, coef, offsets, indices):
     """(J u)_i = sum_j K_ij (u_i - u_j), N/s for u in m/s, K_ij = kr e e^T + kt (I - e e^T) from
-    ``pair_coefficients``; (n, 3). Each pair's block enters both rows alike, so sum_i (J u)_i = 0."""
+    ``pair_forces_and_stiffness``; (n, 3). Each pair's block enters both rows alike, so sum_i (J u)_i = 0."""
     n = u.shape[0]
     out = np.zeros((n, 3))
     for i in prange(n):
@@ -128,15 +146,63 @@ def jacobian_product(u, e, coef, offsets, indices):
     return out
 
 
-class InternalJacobian:
-    """u -> J u (``jacobian_product``) at one substep's positions, pressures P = k rho and neighbour lists."""
+@kernel(parallel="auto")
+def block_preconditioner(e, coef, offsets, mass_op, dt2):
+    """The inverse of each particle's 3x3 diagonal block of the operator, (mass_op_i I - dt2 D_i)^-1 (n, 3, 3),
+    1/kg, with D_i = sum_j K_ij the diagonal block of J (``jacobian_product``: (J u)_i = D_i u_i - sum_j K_ij u_j).
+    D_i is negative semidefinite, so each block is symmetric positive definite."""
+    n = mass_op.shape[0]
+    out = np.empty((n, 3, 3))
+    for i in prange(n):
+        d00 = d01 = d02 = d11 = d12 = d22 = 0.0
+        for s in range(offsets[i], offsets[i + 1]):
+            e0, e1, e2 = e[s, 0], e[s, 1], e[s, 2]
+            kt = coef[s, 0]
+            c = coef[s, 1]
+            d00 += kt + c * e0 * e0
+            d11 += kt + c * e1 * e1
+            d22 += kt + c * e2 * e2
+            d01 += c * e0 * e1
+            d02 += c * e0 * e2
+            d12 += c * e1 * e2
+        m = mass_op[i]
+        a00, a11, a22 = m - dt2 * d00, m - dt2 * d11, m - dt2 * d22
+        a01, a02, a12 = -dt2 * d01, -dt2 * d02, -dt2 * d12
+        c00 = a11 * a22 - a12 * a12  # cofactors of the symmetric block
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+        out[i, 0, 0] = c00 * inv
+        out[i, 1, 1] = c11 * inv
+        out[i, 2, 2] = c22 * inv
+        out[i, 0, 1] = out[i, 1, 0] = c01 * inv
+        out[i, 0, 2] = out[i, 2, 0] = c02 * inv
+        out[i, 1, 2] = out[i, 2, 1] = c12 * inv
+    return out
 
-    def __init__(self, x, vol, pressure, support, offsets, indices, c_scale: float):
-        self.e, self.coef = pair_coefficients(x, vol, pressure, support, offsets, indices, c_scale)
+
+class InternalJacobian:
+    """u -> J u (``jacobian_product``) of one substep's pair stiffness (``pair_forces_and_stiffness``)."""
+
+    def __init__(self, e: np.ndarray, coef: np.ndarray, offsets: np.ndarray, indices: np.ndarray):
+        self.e, self.coef = e, coef
         self.offsets, self.indices = offsets, indices
+
+    @classmethod
+    def with_force(cls, x, mass, rho, support, offsets, indices, k: float, c_scale: float):
+        """The eq. (3) + cohesion force (n, 3), N, and its Jacobian, from one pass over the neighbours."""
+        f, e, coef = pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, k, c_scale)
+        return f, cls(e, coef, offsets, indices)
 
     def __call__(self, u: np.ndarray) -> np.ndarray:
         return jacobian_product(u, self.e, self.coef, self.offsets, self.indices)
+
+    def preconditioner(self, mass_op: np.ndarray, dt: float) -> np.ndarray:
+        """``block_preconditioner``: the inverse diagonal blocks of M' - dt^2 J, M' = ``mass_op`` (n,); (n, 3, 3)."""
+        return block_preconditioner(self.e, self.coef, self.offsets, np.ascontiguousarray(mass_op), dt * dt)
 
 
 @dataclass
@@ -153,12 +219,17 @@ def velocity_change(jac, dv0: np.ndarray, inertia: np.ndarray, v: np.ndarray, dt
 
     ``dv0`` solves the system without J (dt F_total / M, or with ``springs``, whose s = dt c + dt^2 k and
     Q are those of bubblebatch.bubbles.springs, their implicit update) and starts the conjugate gradients,
-    preconditioned by M (1 + s); its residual is dt^2 J (v + dv0). Stops when the residual's norm falls
-    under ``tolerance`` times the first one's, or after ``max_iterations``.
+    preconditioned by the inverse of each particle's 3x3 diagonal block, M (1 + s) - dt^2 D_i
+    (block Jacobi; ``jac.preconditioner``); its residual is dt^2 J (v + dv0). Stops when the residual's
+    norm falls under ``tolerance`` times the first one's, or after ``max_iterations``.
     """
     m = inertia[:, None]
     ms = None if springs is None else m * springs.factor(dt)[:, None]
-    mass_op = m if ms is None else m + ms  # the preconditioner M (1 + s)
+    mass_op = m if ms is None else m + ms  # M (1 + s)
+    blocks = jac.preconditioner(mass_op[:, 0], dt)
+
+    def precondition(res):
+        return np.einsum("nij,nj->ni", blocks, res)
 
     def apply(u):  # (M + s M Q - dt^2 J) u
         out = m * u - dt * dt * jac(u)
@@ -166,7 +237,7 @@ def velocity_change(jac, dv0: np.ndarray, inertia: np.ndarray, v: np.ndarray, dt
 
     dv = dv0
     r = dt * dt * jac(v + dv0)
-    z = r / mass_op
+    z = precondition(r)
     p = z.copy()
     rz = float(np.einsum("ij,ij->", r, z))
     norm0 = math.sqrt(max(rz, 1e-300))
@@ -182,7 +253,7 @@ def velocity_change(jac, dv0: np.ndarray, inertia: np.ndarray, v: np.ndarray, dt
         alpha = rz / pap
         dv = dv + alpha * p
         r = r - alpha * ap
-        z = r / mass_op
+        z = precondition(r)
         rz_new = float(np.einsum("ij,ij->", r, z))
         p = z + (rz_new / rz) * p
         rz = rz_new
@@ -195,8 +266,6 @@ class ImplicitPressureStep:
 
     def __init__(self, cfg: dict):
         b = cfg["bubbles"]
-        self.k = b["pressure_k"]
-        self.c_scale = sph.cohesion_scale(b["cohesion"], self.k, cfg["water"]["air_density"])
         self.tolerance = b["implicit_tolerance"]
         self.max_iterations = b["implicit_max_iterations"]
         self._reset()
@@ -207,11 +276,10 @@ class ImplicitPressureStep:
         self.most_iterations = 0
         self.worst_residual = 0.0
 
-    def velocity_change(self, ctx, f_internal: np.ndarray, a_external: np.ndarray, dt: float,
-                        springs: BubbleSprings | None = None) -> np.ndarray:
-        """v' - v over dt, with the internal force f_internal (N) and the other terms' a_external (m/s^2); (n, 3)."""
-        jac = InternalJacobian(ctx.x, ctx.mass / ctx.rho, self.k * ctx.rho, ctx.support, ctx.nbrs.offsets,
-                               ctx.nbrs.indices, self.c_scale)
+    def velocity_change(self, ctx, f_internal: np.ndarray, jac: InternalJacobian, a_external: np.ndarray,
+                        dt: float, springs: BubbleSprings | None = None) -> np.ndarray:
+        """v' - v over dt, with the internal force f_internal (N) and its Jacobian ``jac`` (the pressure term's,
+        bubblebatch.bubbles.forces.PressureCohesion) and the other terms' a_external (m/s^2); (n, 3)."""
         dv0 = dt * (a_external + f_internal / ctx.inertia[:, None])
         if springs is not None:
             dv0 = springs.velocity_change(dv0, ctx.v, dt)

@@ -44,6 +44,7 @@ class _Prepared:
     ctx: ForceContext | None
     reaction: DragReaction
     f_internal: np.ndarray | None = None  # implicit pressure: the eq. (3) + cohesion force, not in accel
+    jacobian: object | None = None  # implicit pressure: that force's InternalJacobian
     springs: BubbleSprings | None = None  # the terms' per-bubble spring-dampers, taken implicitly
 
 
@@ -128,12 +129,12 @@ class BubbleStage:
                            moments=mom, u_centre=self.water.velocity_at(mom.centre))
         implicit = self.pressure_step is not None
         force = np.zeros((n, 3))
-        f_internal = None
+        f_internal = jacobian = None
         for term in self.terms:  # forces summed in the plan's order, then divided by the inertia
             if term.kind == "force":
                 f = term.evaluate(ctx)
                 if implicit and term.name == "pressure":
-                    f_internal = f  # integrated implicitly in step(); the others stay explicit
+                    f_internal, jacobian = f, term.jacobian  # integrated implicitly in step(); the rest explicitly
                 else:
                     force += f
                 t0 = fc.clock(term.name, t0)
@@ -143,7 +144,7 @@ class BubbleStage:
                 accel += term.evaluate(ctx)
                 t0 = fc.clock(term.name, t0)
         reaction = next((tm.reaction for tm in self.terms if tm.name == "drag"), DragReaction())
-        self._prep = _Prepared(n, t, accel, rel, ctx, reaction, f_internal, self._springs(ctx))
+        self._prep = _Prepared(n, t, accel, rel, ctx, reaction, f_internal, jacobian, self._springs(ctx))
 
     def _springs(self, ctx: ForceContext) -> BubbleSprings | None:
         rates = [r for r in (term.spring_rates(ctx) for term in self.terms) if r is not None]
@@ -213,7 +214,8 @@ class BubbleStage:
             fc.splits += rel.splits
             springs = None if prep.springs is None else prep.springs.beyond_explicit(dt)
             if prep.f_internal is not None:
-                p.v[:] += self.pressure_step.velocity_change(prep.ctx, prep.f_internal, prep.accel, dt, springs)
+                p.v[:] += self.pressure_step.velocity_change(prep.ctx, prep.f_internal, prep.jacobian, prep.accel,
+                                                                  dt, springs)
             elif springs is not None:
                 p.v[:] += springs.velocity_change(dt * prep.accel, p.v, dt)
             else:

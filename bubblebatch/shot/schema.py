@@ -131,9 +131,11 @@ SECTIONS: tuple[Section, ...] = (
         _k("max_particles_per_bubble", "int", 20_000, "", "refuse a shot whose largest emitted bubble would pack "
            "more particles than this", lo=1, hi=100_000_000),
         _k("pressure_k", "float", 500.0, "m^2/s^2", "pressure stiffness k of P = k rho, eq. (3)", lo=0, hi=1e6),
-        _k("pressure", "str", "implicit", "", "time integration of the eq. (3) pressure: implicit (pressure and "
+        _k("pressure", "str", None, "", "time integration of the eq. (3) pressure: implicit (pressure and "
            "cohesion by linearised backward Euler, solved by conjugate gradients), stable at substeps many times "
-           "the explicit limit, or the paper's explicit force", choices=("paper", "implicit")),
+           "the explicit limit, or the paper's explicit force (default: \"implicit\"; \"paper\" with "
+           "bubbles.shape = \"paper\", the paper's whole model, whose bubbles of 2-6 mm the implicit step at its "
+           "default substeps breaks up)", choices=("paper", "implicit"), optional=True),
         _k("implicit_tolerance", "float", 1e-2, "", "implicit pressure: the conjugate-gradient solve stops when its "
            "residual falls to this fraction of the explicit update's", lo=1e-12, hi=1),
         _k("implicit_max_iterations", "int", 50, "", "implicit pressure: conjugate-gradient iterations a substep may "

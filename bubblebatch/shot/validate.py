@@ -203,8 +203,12 @@ def validate_document(doc: dict, shot_dir: Path) -> tuple[dict, list[str]]:
 
 
 def _fill_step_defaults(cfg: dict) -> None:
-    """solver.cfl and solver.force_cfl from STEP_DEFAULTS where the shot left them out."""
-    mode = cfg["bubbles"]["pressure"]
+    """bubbles.pressure (implicit, or paper with the paper's bubble shape), then solver.cfl and
+    solver.force_cfl from STEP_DEFAULTS, where the shot left them out."""
+    b = cfg["bubbles"]
+    if b["pressure"] is None:
+        b["pressure"] = "paper" if b["shape"] == "paper" else "implicit"
+    mode = b["pressure"]
     defaults = STEP_DEFAULTS[mode if mode in ("paper", "implicit") else "implicit"]  # a bad one is reported
     for key, value in defaults.items():
         if cfg["solver"][key] is None:
