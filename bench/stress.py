@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bubblebatch.shot.validate import STEP_DEFAULTS
+
 OUTCOMES = {0: "done", 4: "guarded", 2: "refused", 5: "failed"}
 
 
@@ -135,9 +137,11 @@ def random_shot(i: int, seed: int, folder: Path, meshes: dict) -> dict:
     w["surface_tension"] = pick(0.0728, _r(rng.uniform(0, 1), 4))
     w["gravity"] = pick(9.81, _r(rng.uniform(0, 100), 3))
     s = doc["solver"]
-    s["cfl"] = pick(0.5, _r(_log_uniform(rng, 0.01, 5), 4))
+    pressure = pick("implicit", "paper")
+    steps = STEP_DEFAULTS[pressure]  # the CFL numbers a shot gets by default with that pressure
+    s["cfl"] = pick(steps["cfl"], _r(_log_uniform(rng, 0.01, 5), 4))
     s["water_cfl"] = pick(1.0, _r(_log_uniform(rng, 0.05, 4), 4))
-    s["force_cfl"] = pick(0.25, _r(_log_uniform(rng, 0.01, 2), 4))
+    s["force_cfl"] = pick(steps["force_cfl"], _r(_log_uniform(rng, 0.01, 2), 4))
     s["min_substeps"] = int(pick(1, 1, int(rng.integers(1, 50))))
     s["max_substeps"] = int(pick(2000, int(rng.integers(1, 3000))))
     s["pressure_tolerance"] = pick(1e-6, _r(_log_uniform(rng, 1e-14, 0.1), 16))
@@ -148,6 +152,7 @@ def random_shot(i: int, seed: int, folder: Path, meshes: dict) -> dict:
     b = doc["bubbles"]
     b["particle_radius"] = _r(_log_uniform(rng, 1e-4, 5e-3), 7)
     b["min_particles"] = int(pick(27, int(rng.integers(1, 200))))
+    b["pressure"] = pressure
     b["pressure_k"] = pick(500.0, _r(_log_uniform(rng, 1, 1e6), 2))
     b["cohesion"] = pick(1.0, _r(_log_uniform(rng, 1e-3, 1e3), 4), 0.0)
     b["viscosity"] = pick(400.0, _r(_log_uniform(rng, 1, 1e6), 2), 0.0)

@@ -34,6 +34,10 @@ from .shape import target_mesh
 
 # the SDF grid reaches this far past the mesh (m, world): alpha saturates at 1/k_ctl, the attraction at h
 SDF_MARGIN_CELLS = 4
+# ... but at most this many cells (a k_ctl of a few 1/m would ask for a grid of tens of millions of cells):
+# a point past the grid takes its nearest point from the triangles of the border cells nearest it, whose
+# distance is then within (margin + cell) / distance of the true one (bubblebatch.geometry.closest)
+SDF_MAX_REACH_CELLS = 32
 
 
 class Target:
@@ -50,6 +54,7 @@ class Target:
         spacing_local = spec["control_spacing"] / s_max  # world spacing <= control_spacing at every scale
         dx = (spec["sdf_voxel_size"] or 0.5 * spec["control_spacing"]) / s_max
         reach = max(1.0 / spec["k_ctl"] if spec["k_ctl"] > 0 else 0.0, spec["kernel_radius"]) / s_min
+        reach = min(reach, SDF_MAX_REACH_CELLS * dx)
         self.field = ShapeField.from_mesh(self.mesh, dx, reach + SDF_MARGIN_CELLS * dx)
         self.ctrl_local = control_particles(self.field, spacing_local, seed, index)
         self.attract = AttractionField(self.ctrl_local, spacing_local, spec["kernel_radius"], s_min)

@@ -100,6 +100,32 @@ def test_outside_the_pull_points_at_the_nearest_surface_point(tmp_path, shape):
     assert angle_deg(acc, near - x).max() < 2.0
 
 
+def test_a_weak_k_ctl_builds_a_bounded_grid_and_still_points_at_the_nearest_surface_point(tmp_path):
+    # 1/k_ctl = 0.5 m would pad the 1 mm grid by half a metre: the pad stops at SDF_MAX_REACH_CELLS, and
+    # points past the grid (up to 6 cm out, against its 3.8 cm pad) take the border cells' triangles
+    from bubblebatch.control.targets import SDF_MARGIN_CELLS, SDF_MAX_REACH_CELLS
+
+    shot = shot_with(tmp_path, f"""
+        [[targets]]
+        mesh = "{box_mesh(tmp_path)}"
+        position = [0.04, 0.05, 0.04]
+        k_ctl = 2.0
+        attraction = 0.0
+        ramp_in = 0
+        """)
+    tg = build(shot)
+    dx = tg.field.dx
+    pad = SDF_MAX_REACH_CELLS + SDF_MARGIN_CELLS + 2
+    assert all(n <= round((e + 2 * pad * dx) / dx) + 1 for n, e in zip(tg.field.tri.shape, (0.02, 0.012, 0.012)))
+    place = tg.animation.at(tg.frame_at(0.1))
+    x, near = shell_points(BOX, place, 0.002, 0.06, 400)
+    acc = tg.acceleration(x, np.full(len(x), 1e-9), 0.1)
+    alpha = np.linalg.norm(acc, axis=1) / tg.spec["strength"]
+    assert (np.linalg.norm(x - near, axis=1) > pad * dx).sum() > 50  # some lie past the grid
+    assert angle_deg(acc, near - x).max() < 2.0
+    np.testing.assert_allclose(alpha, 2.0 * np.linalg.norm(near - x, axis=1), rtol=0.02)  # alpha = k_ctl phi
+
+
 def test_alpha_is_clamped_and_inside_only_the_attraction_acts(tmp_path):
     shot = shot_with(tmp_path, f"""
         [[targets]]
