@@ -12,8 +12,9 @@ term, and J the pair stiffness of F at fixed particle volumes and pressures. (Wi
 V = m / rho a pair's prefactor V_i V_j (P_i + P_j) = k m_i m_j (1/rho_i + 1/rho_j) falls as the density
 rises, a softening, so the stiffness is the pairs'.) Each pair's block is clamped to its restoring part
 (Choi & Ko 2002), so M - dt^2 J is symmetric positive definite and conjugate gradients (preconditioned by
-M, started from the explicit update dt F / M) solve it; the shape springs of bubblebatch.bubbles.springs
-join the operator where they are taken implicitly. As dt -> 0 the update is the paper's explicit one; at
+each particle's 3x3 diagonal block, started from the explicit update dt F / M) solve it; the shape springs
+of bubblebatch.bubbles.springs join the operator where they are taken implicitly. The clamped part stays
+explicit: without those springs, bubbles of 2-6 mm break up at 2 ms substeps (a known limit in the tests). As dt -> 0 the update is the paper's explicit one; at
 large dt the stiff modes are damped instead of growing. Each pair's block acts on both of its particles alike, so the
 internal impulse sums to zero and the bubbles keep their momentum.
 
