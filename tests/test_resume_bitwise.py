@@ -145,3 +145,43 @@ def test_resume_is_bit_identical_with_the_water_solver_and_bubbles_riding_it(tmp
     for k in FIELDS:
         assert np.array_equal(a.particles.arrays[k], b.particles.arrays[k]), k
     assert checkpoint.state_digest(a) == checkpoint.state_digest(b)
+
+
+@pytest.mark.parametrize("overrides", [[], ["water.dynamics=on", "bubbles.two_way=true"]],
+                         ids=["bubbles", "bubbles+water"])
+def test_a_run_stopped_by_a_signal_mid_frame_resumes_to_the_same_bits(tiny_shot, tmp_path, monkeypatch, overrides):
+    import signal
+
+    from bubblebatch.sim import progress, run as run_module
+
+    sets = [a for o in overrides for a in ("--set", o)]
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    run(["simulate", str(tiny_shot), "--out", str(straight), "--frames", "1:4", *sets])
+
+    stops = []
+
+    class Recorded(run_module.StopRequested):
+        def __init__(self):
+            super().__init__()
+            stops.append(self)
+
+    def substep(self, frame, substeps, particles):  # SIGTERM as the second substep of frame 3 ends
+        if frame == 3 and substeps == 2 and stops[-1].signal is None:
+            stops[-1].signal = signal.SIGTERM
+
+    monkeypatch.setattr(run_module, "StopRequested", Recorded)
+    monkeypatch.setattr(progress.Progress, "substep", substep)
+    r = CliRunner().invoke(cli, ["-q", "simulate", str(tiny_shot), "--out", str(split), "--frames", "1:4", *sets])
+    assert r.exit_code == 3, r.output
+    mid = final_state(split)
+    assert mid.clock.frame == 2 and mid.clock.frame_substeps == 2  # the checkpoint is inside frame 3
+    monkeypatch.undo()
+    run(["resume", str(split), "--frames", ":4"])
+    a, b = final_state(straight), final_state(split)
+    assert len(a.particles) > 20, "the test needs bubbles in flight"
+    assert checkpoint.state_digest(a) == checkpoint.state_digest(b)
+    for f in range(1, 5):
+        from bubblebatch.io.cache import read_frame
+
+        fa, fb = read_frame(straight / f"cache/tiny.{f:04d}.h5"), read_frame(split / f"cache/tiny.{f:04d}.h5")
+        assert all(np.array_equal(fa.particles.arrays[k], fb.particles.arrays[k]) for k in FIELDS)
