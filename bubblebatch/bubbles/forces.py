@@ -91,6 +91,7 @@ class PressureCohesion(ForceTerm):
         self.cohesion = cfg["bubbles"]["cohesion"]
         self.rho_rest = cfg["water"]["air_density"]
         self.implicit = cfg["bubbles"]["pressure"] == "implicit"
+        self.c_scale = sph.cohesion_scale(self.cohesion, self.k, self.rho_rest)
         self.jacobian = None
 
     def evaluate(self, ctx: ForceContext) -> np.ndarray:
@@ -98,8 +99,7 @@ class PressureCohesion(ForceTerm):
             from .implicit_pressure import InternalJacobian  # compiled only for a shot that uses it
 
             f, self.jacobian = InternalJacobian.with_force(
-                ctx.x, ctx.mass, ctx.rho, ctx.support, ctx.nbrs.offsets, ctx.nbrs.indices, self.k,
-                sph.cohesion_scale(self.cohesion, self.k, self.rho_rest))
+                ctx.x, ctx.mass, ctx.rho, ctx.support, ctx.nbrs.offsets, ctx.nbrs.indices, self.k, self.c_scale)
             return f
         return sph.pressure_cohesion_force(ctx.x, ctx.mass, ctx.rho, ctx.support, ctx.nbrs.offsets,
                                            ctx.nbrs.indices, self.k, self.cohesion, self.rho_rest)

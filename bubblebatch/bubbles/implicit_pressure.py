@@ -98,17 +98,14 @@ def pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, k, c_scal
             vv = vi * vj
             pp = pi + k * rho[j]
             dw = 0.5 * (cubic_dw(r, hi) + cubic_dw(r, hj))
-            shape = cohesion_shape(r, hij)
-            # the force, in sph.pressure_cohesion_force's own arithmetic
-            a = -vi * vj * (pi + k * rho[j]) * dw / r
-            a -= c_scale * vi * vj * shape / (hij * hij * hij * hij) / r
+            # phi / r, in sph.pressure_cohesion_force's own arithmetic (the same bits of force)
+            a = -vv * pp * dw / r - c_scale * vi * vj * cohesion_shape(r, hij) / h4 / r
             f0 += a * d0
             f1 += a * d1
             f2 += a * d2
-            phi = -vv * pp * dw - c_scale * vv * shape / h4
             dphi = -vv * pp * 0.5 * (cubic_ddw(r, hi) + cubic_ddw(r, hj)) - c_scale * vv * cohesion_slope(r, hij) / h4
             kr = min(dphi, 0.0)
-            kt = min(phi / r, 0.0)
+            kt = min(a, 0.0)
             e[s, 0] = d0 / r
             e[s, 1] = d1 / r
             e[s, 2] = d2 / r
