@@ -24,6 +24,15 @@ def final_state(run_dir):
     return state
 
 
+def assert_same_frame_caches(a_dir, b_dir, frames):
+    """The particle arrays of the frame caches of two runs of the tiny shot are equal, bit for bit."""
+    from bubblebatch.io.cache import read_frame
+
+    for f in frames:
+        fa, fb = read_frame(a_dir / f"cache/tiny.{f:04d}.h5"), read_frame(b_dir / f"cache/tiny.{f:04d}.h5")
+        assert all(np.array_equal(fa.particles.arrays[k], fb.particles.arrays[k]) for k in FIELDS), f
+
+
 def test_n_frames_straight_equal_half_checkpoint_resume_half(tiny_shot, tmp_path):
     n = 6
     straight, split = tmp_path / "straight", tmp_path / "split"
@@ -37,13 +46,7 @@ def test_n_frames_straight_equal_half_checkpoint_resume_half(tiny_shot, tmp_path
     assert a.clock == b.clock and a.emitters == b.emitters and a.counters == b.counters
     assert (a.next_pid, a.next_bubble) == (b.next_pid, b.next_bubble)
     assert checkpoint.state_digest(a) == checkpoint.state_digest(b)
-    # the frame caches agree too
-    for f in range(1, 2 + n):
-        name = f"cache/tiny.{f:04d}.h5"
-        from bubblebatch.io.cache import read_frame
-
-        fa, fb = read_frame(straight / name), read_frame(split / name)
-        assert all(np.array_equal(fa.particles.arrays[k], fb.particles.arrays[k]) for k in FIELDS)
+    assert_same_frame_caches(straight, split, range(1, 2 + n))  # the frame caches agree too
 
 
 def test_same_shot_and_seed_give_the_same_bits_and_another_seed_does_not(tiny_shot, tmp_path):
@@ -180,8 +183,4 @@ def test_a_run_stopped_by_a_signal_mid_frame_resumes_to_the_same_bits(tiny_shot,
     a, b = final_state(straight), final_state(split)
     assert len(a.particles) > 20, "the test needs bubbles in flight"
     assert checkpoint.state_digest(a) == checkpoint.state_digest(b)
-    for f in range(1, 5):
-        from bubblebatch.io.cache import read_frame
-
-        fa, fb = read_frame(straight / f"cache/tiny.{f:04d}.h5"), read_frame(split / f"cache/tiny.{f:04d}.h5")
-        assert all(np.array_equal(fa.particles.arrays[k], fb.particles.arrays[k]) for k in FIELDS)
+    assert_same_frame_caches(straight, split, range(1, 5))

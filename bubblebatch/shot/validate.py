@@ -209,7 +209,7 @@ def _fill_step_defaults(cfg: dict) -> None:
     if b["pressure"] is None:
         b["pressure"] = "paper" if b["shape"] == "paper" else "implicit"
     mode = b["pressure"]
-    defaults = STEP_DEFAULTS[mode if mode in ("paper", "implicit") else "implicit"]  # a bad one is reported
+    defaults = STEP_DEFAULTS[mode if mode in tuple(STEP_DEFAULTS) else "implicit"]  # a bad one is reported
     for key, value in defaults.items():
         if cfg["solver"][key] is None:
             cfg["solver"][key] = value

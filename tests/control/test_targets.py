@@ -68,6 +68,17 @@ def shell_points(boxes, place, lo: float, hi: float, n: int, seed: int = 0):
     return place.to_world(pts[keep][:n]), place.to_world(closest[keep][:n])
 
 
+def box_target(tmp_path: Path, keys: str = ""):
+    """The built target of a 20 x 12 x 12 mm box at (0.04, 0.05, 0.04), ramped in at once, with extra ``keys``."""
+    return build(shot_with(tmp_path, f"""
+        [[targets]]
+        mesh = "{box_mesh(tmp_path)}"
+        position = [0.04, 0.05, 0.04]
+        ramp_in = 0
+        {keys}
+        """))
+
+
 BOX = [(np.array([-0.01, -0.006, -0.006]), np.array([0.01, 0.006, 0.006]))]
 L_BOXES = [(np.array([0.0, 0.0, 0.0]), np.array([0.024, 0.006, 0.012])),
            (np.array([0.0, 0.0, 0.0]), np.array([0.006, 0.024, 0.012]))]
@@ -105,15 +116,7 @@ def test_a_weak_k_ctl_builds_a_bounded_grid_and_still_points_at_the_nearest_surf
     # points past the grid (up to 6 cm out, against its 3.8 cm pad) take the border cells' triangles
     from bubblebatch.control.targets import SDF_MARGIN_CELLS, SDF_MAX_REACH_CELLS
 
-    shot = shot_with(tmp_path, f"""
-        [[targets]]
-        mesh = "{box_mesh(tmp_path)}"
-        position = [0.04, 0.05, 0.04]
-        k_ctl = 2.0
-        attraction = 0.0
-        ramp_in = 0
-        """)
-    tg = build(shot)
+    tg = box_target(tmp_path, "k_ctl = 2.0\n        attraction = 0.0")
     dx = tg.field.dx
     pad = SDF_MAX_REACH_CELLS + SDF_MARGIN_CELLS + 2
     assert all(n <= round((e + 2 * pad * dx) / dx) + 1 for n, e in zip(tg.field.tri.shape, (0.02, 0.012, 0.012)))
@@ -127,13 +130,7 @@ def test_a_weak_k_ctl_builds_a_bounded_grid_and_still_points_at_the_nearest_surf
 
 
 def test_alpha_is_clamped_and_inside_only_the_attraction_acts(tmp_path):
-    shot = shot_with(tmp_path, f"""
-        [[targets]]
-        mesh = "{box_mesh(tmp_path)}"
-        position = [0.04, 0.05, 0.04]
-        ramp_in = 0
-        """)
-    tg = build(shot)
+    tg = box_target(tmp_path)
     s = tg.spec["strength"]
     far = np.array([[0.04, 0.11, 0.04], [0.002, 0.002, 0.002]])  # 5.4 cm and more away: k_ctl phi >> 1
     acc = tg.acceleration(far, np.full(2, 1e-9), 0.5)
