@@ -1,9 +1,11 @@
 """Wedge throughput on Dask against a plain loop, and the preview sheet's time:
 ``python -m bench.bench_wedge [--frames N] [--repeat N] [--skip-preview]``.
 
-A 4-variant wedge (bubbles.cohesion 0.5, 0.8, 1.2, 1.5) of the tests' tiny shot (tests/shots.py), each
-configuration run as a fresh process and timed from its start to its end (imports, kernel loading from
-Numba's cache and, for Dask, the cluster's start-up included):
+A 4-variant wedge (bubbles.cohesion 0.5, 0.8, 1.2, 1.5) of the demo shot's first ``--frames`` frames
+(outputs as the demo writes them; about 10 s a variant on one thread: a variant of a real wedge runs
+minutes, so a fixed start-up of a few seconds would swamp a 1-s variant), each configuration run as a
+fresh process and timed from its start to its end (imports, kernel loading from Numba's cache and, for
+Dask, the cluster's start-up included):
 
 * ``loop x1``: one process running the four variants one after another through ``sim.session.start_run``
   with one Numba thread (what a script of ``simulate --threads 1`` calls does, without their start-ups);
@@ -12,10 +14,11 @@ Numba's cache and, for Dask, the cluster's start-up included):
 
 Dask overhead is ``wedge 1w / loop x1 - 1``, and, less exposed to the machine's load, the difference of
 their seconds outside the variants' own runs (start-up, cluster, scheduling) over the wedge's wall; the
-speed-up is ``wedge 1w / wedge 2w``. The preview time is that
-of ``bubblebatch preview`` drawing 12 frames of the demo (run here first, exports off, unless
-``--demo-run`` names a run of it). Medians of ``--repeat`` runs after one warm-up of each (compiling or
-loading the kernels); results go to ``bench/out/wedge.json``.
+speed-up is ``wedge 1w / wedge 2w``. Beside it, the machine's own ceiling measured in the same run: the
+throughput of two copies of a pure-Python CPU loop against one (on shared cores it is below 2). The
+preview time is that of ``bubblebatch preview`` drawing 12 frames of the demo (run here first, exports
+off, unless ``--demo-run`` names a run of it). Medians of ``--repeat`` runs after one warm-up of each
+(compiling or loading the kernels); results go to ``bench/out/wedge.json``.
 """
 
 from __future__ import annotations
@@ -27,26 +30,25 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import textwrap
 import time
 from pathlib import Path
 
-from tests.shots import TINY_SHOT
-
-SHOT = TINY_SHOT.replace('name = "tiny"', 'name = "bench"').replace("checkpoint_every = 2", "checkpoint_every = 10")
 VALUES = ("0.5", "0.8", "1.2", "1.5")
 ROOT = Path(__file__).resolve().parent.parent
+DEMO = ROOT / "shots" / "demo.toml"
+SPIN = "s = 0\nfor i in range(20_000_000):\n    s += i"
 LOOP = """
 import sys, time
 from bubblebatch.jit import set_threads
 from bubblebatch.shot.load import load_shot, toml_string
 from bubblebatch.sim.session import start_run
-shot_file, out, threads = sys.argv[1], sys.argv[2], int(sys.argv[3])
+shot_file, out, threads, frames = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 set_threads(threads)
 walls = []
 for i, c in enumerate({values!r}, 1):
     t = time.perf_counter()
-    shot = load_shot(shot_file, [f"bubbles.cohesion={{c}}", f"output.dir={{toml_string(out + '/v%d' % i)}}"])
+    shot = load_shot(shot_file, [f"bubbles.cohesion={{c}}", f"shot.frame_end={{frames}}",
+                                 f"output.dir={{toml_string(out + '/v%d' % i)}}"])
     start_run(shot, overwrite=True)
     walls.append(time.perf_counter() - t)
 print(sum(walls))
@@ -76,7 +78,7 @@ def _in_variants(name: str, out: Path, stdout: str) -> float:
 def main(argv: list[str] | None = None) -> None:
     """Print the timings; ``argv`` are this script's options (none when run by ``python -m bench``)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=24, help="frame_end of each variant (frame 1 is the start)")
+    ap.add_argument("--frames", type=int, default=12, help="frame_end of each variant (frame 1 is the start)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skip-preview", action="store_true")
     ap.add_argument("--demo-run", type=Path, default=None, help="an existing run of shots/demo.toml to preview")
@@ -87,29 +89,30 @@ def main(argv: list[str] | None = None) -> None:
     results: dict = {"frames": args.frames, "variants": len(VALUES), "repeat": args.repeat}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        shot = tmp / "bench.toml"
-        shot.write_text(textwrap.dedent(SHOT.replace("frame_end = 4", f"frame_end = {args.frames}")))
         loop = LOOP.format(values=VALUES)
-        vary = ["--vary", "bubbles.cohesion=" + ",".join(VALUES)]
+        vary = ["--vary", "bubbles.cohesion=" + ",".join(VALUES), "--set", f"shot.frame_end={args.frames}"]
+        frames = str(args.frames)
         configs = {
-            "loop x1": lambda out: [py, "-c", loop, str(shot), str(out), "1"],
-            "loop x2": lambda out: [py, "-c", loop, str(shot), str(out), "2"],
-            "wedge 1w": lambda out: bb + ["wedge", str(shot), *vary, "--out", str(out), "--workers", "1"],
-            "wedge 2w": lambda out: bb + ["wedge", str(shot), *vary, "--out", str(out), "--workers", "2"],
+            "loop x1": lambda out: [py, "-c", loop, str(DEMO), str(out), "1", frames],
+            "loop x2": lambda out: [py, "-c", loop, str(DEMO), str(out), "2", frames],
+            "wedge 1w": lambda out: bb + ["wedge", str(DEMO), *vary, "--out", str(out), "--workers", "1"],
+            "wedge 2w": lambda out: bb + ["wedge", str(DEMO), *vary, "--out", str(out), "--workers", "2"],
         }
         _timed(configs["wedge 2w"](tmp / "warm"))  # compile or load the kernels once
         times: dict[str, list[float]] = {k: [] for k in configs}
         outside: dict[str, list[float]] = {k: [] for k in configs}
-        load = []
+        load, ceiling = [], []
         for rep in range(args.repeat):
             for name, cmd in configs.items():  # interleaved, so machine load drifts hit every configuration
                 out_dir = tmp / f"{name.replace(' ', '_')}_{rep}"
                 load.append(os.getloadavg()[0])
                 wall, stdout = _run(cmd(out_dir))
                 times[name].append(wall)
-                outside[name].append(wall - _in_variants(name, out_dir, stdout))
+                if name != "wedge 2w":  # two workers' variants overlap: their sum is not inside the wall
+                    outside[name].append(wall - _in_variants(name, out_dir, stdout))
+            ceiling.append(_two_process_ceiling(py))
         med = {k: statistics.median(v) for k, v in times.items()}
-        med_out = {k: statistics.median(v) for k, v in outside.items()}
+        med_out = {k: statistics.median(v) for k, v in outside.items() if v}
         results["seconds"] = {k: [round(t, 3) for t in v] for k, v in times.items()}
         results["median_s"] = {k: round(v, 3) for k, v in med.items()}
         results["outside_variants_median_s"] = {k: round(v, 3) for k, v in med_out.items()}
@@ -119,7 +122,9 @@ def main(argv: list[str] | None = None) -> None:
         results["dask_overhead_outside_variants"] = round((med_out["wedge 1w"] - med_out["loop x1"]) / med["wedge 1w"], 4)
         results["speedup_2_workers"] = round(med["wedge 1w"] / med["wedge 2w"], 3)
         results["loop_2_threads_speedup"] = round(med["loop x1"] / med["loop x2"], 3)
-        print(f"4-variant wedge, {args.frames - 1} frames each, median of {args.repeat} (wall s, fresh processes):")
+        results["machine_two_process_ceiling"] = [round(c, 3) for c in ceiling]
+        results["machine_two_process_ceiling_median"] = round(statistics.median(ceiling), 3)
+        print(f"4-variant wedge of the demo, {args.frames - 1} frames each, median of {args.repeat} (wall s, fresh processes):")
         for k, v in med.items():
             print(f"  {k:<9} {v:7.2f} s   ({', '.join(f'{t:.2f}' for t in times[k])})")
         print("  outside the variants' own runs (start-up, cluster, scheduling), median s: "
@@ -128,7 +133,9 @@ def main(argv: list[str] | None = None) -> None:
               f"of it outside the variants: {100 * results['dask_overhead_outside_variants']:+.1f} % of the wedge's wall")
         print(f"  machine load (1-min average) during the runs: {min(load):.1f} to {max(load):.1f} on "
               f"{os.cpu_count()} cores")
-        print(f"  2 workers vs 1: {results['speedup_2_workers']:.2f}x   (goal >= 1.8x on 2 free cores)")
+        print(f"  2 workers vs 1: {results['speedup_2_workers']:.2f}x   (goal >= 1.8x on 2 free cores); "
+              f"the machine's ceiling in the same run (2 CPU loops vs 1): "
+              f"{results['machine_two_process_ceiling_median']:.2f}x ({', '.join(f'{c:.2f}' for c in ceiling)})")
         print(f"  loop at 2 threads vs 1: {results['loop_2_threads_speedup']:.2f}x")
 
         if not args.skip_preview:
@@ -155,6 +162,17 @@ def main(argv: list[str] | None = None) -> None:
     out = ROOT / "bench" / "out"
     out.mkdir(parents=True, exist_ok=True)
     (out / "wedge.json").write_text(json.dumps(results, indent=2) + "\n")
+
+
+def _two_process_ceiling(py: str) -> float:
+    """Throughput of two concurrent processes of a pure-Python loop over one alone (2.0 on two free
+    cores): what any two processes can get from this machine at the moment."""
+    one = _timed([py, "-c", SPIN])
+    t = time.perf_counter()
+    procs = [subprocess.Popen([py, "-c", SPIN], stdout=subprocess.DEVNULL) for _ in range(2)]
+    for p in procs:
+        p.wait()
+    return 2.0 * one / (time.perf_counter() - t)
 
 
 def _preview_in_process(run: Path, png: Path) -> None:

@@ -21,6 +21,7 @@ log = logging.getLogger("bubblebatch")
 def cluster_client(workers: int | None = None, scheduler: str | None = None) -> Iterator["distributed.Client"]:
     """A Dask client: on the cluster at ``scheduler``, or on a new LocalCluster of ``workers`` processes
     of one thread each, closed on exit."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -34,9 +35,25 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None) -> 
             client.close()
         return
     # dashboard on any free port: several clusters (and users) may share the machine
-    with LocalCluster(n_workers=max(1, int(workers or 1)), threads_per_worker=1, processes=True,
-                      dashboard_address=":0", silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+    with dask.config.set(local_worker_config()), \
+            LocalCluster(n_workers=max(1, int(workers or 1)), threads_per_worker=1, processes=True,
+                         dashboard_address=":0", silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
+
+
+def local_worker_config() -> dict:
+    """Dask settings for the local workers, whose tasks are long numeric runs (bench/bench_wedge.py):
+
+    * no statistical profiler: it samples every thread's stack each 10 ms, taking the GIL from the task;
+    * no ``MALLOC_TRIM_THRESHOLD_`` (Dask's nanny sets 64 KiB): with it glibc hands every freed NumPy
+      buffer back to the OS, and a variant's substep arrays fault in anew each time (about 18x the minor
+      page faults of a plain process).
+    """
+    import dask
+
+    environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
+    environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return {"distributed.worker.profile.enabled": False, "distributed.nanny.pre-spawn-environ": environ}
 
 
 def dashboard_line(client) -> str:

@@ -196,3 +196,20 @@ def test_a_killed_worker_resumes_its_variant_from_the_checkpoint(tmp_path):
     assert entry["resumed_from"] is not None and first_frame <= entry["resumed_from"] < 16, entry
     assert final_digest(target.dir) == serial_digest(shot, tmp_path / "serial", list(target.overrides))
     assert done["entries"][1]["state"] == "done"
+
+
+def test_local_workers_run_without_the_profiler_and_malloc_trimming(monkeypatch):
+    """The local cluster's workers keep freed buffers (no MALLOC_TRIM_THRESHOLD_) and sample no stacks."""
+    from bubblebatch.fanout import cluster_client
+
+    # a Nanny writes its spawn variables into this process's environment: another test's cluster may have
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+
+    def settings():
+        import dask
+
+        return os.environ.get("MALLOC_TRIM_THRESHOLD_"), dask.config.get("distributed.worker.profile.enabled")
+
+    with cluster_client(workers=1) as client:
+        (found,) = client.run(settings).values()
+    assert found == (None, False)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import time
 import uuid
 
 from ..fanout import cluster_client, dashboard_line
@@ -52,6 +51,8 @@ def run_wedge(plan: WedgePlan, *, workers: int = 1, scheduler: str | None = None
     if not todo:
         return [entries[v.name] for v in plan.variants]
 
+    from distributed import wait
+
     own = client is None
     ctx = cluster_client(min(workers, len(todo)) if scheduler is None else None, scheduler) if own \
         else contextlib.nullcontext(client)
@@ -86,6 +87,7 @@ def run_wedge(plan: WedgePlan, *, workers: int = 1, scheduler: str | None = None
                 if shown.get(v.name) != line and rundir.read_status(v.dir).get("state") != "done":
                     shown[v.name] = line
                     log.info("%s", line)
-            if pending:
-                time.sleep(poll_s)
+            if pending:  # on as soon as a variant ends; else every poll_s, for the progress lines
+                with contextlib.suppress(TimeoutError):
+                    wait(list(pending), timeout=poll_s, return_when="FIRST_COMPLETED")
     return [entries[v.name] for v in plan.variants]
