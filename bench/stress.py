@@ -7,11 +7,12 @@ levels, water boxes and spheres, colliders (a box mesh written beside the shots)
 and size distribution, target shapes (meshes and text) and curves, extreme but valid values of the
 solver, bubble and output keys (but on_substep_limit, left at "stop"), and the shot's memory limit
 drawn as a small farm job's (20 MiB to 256 MiB).
-Each runs as ``bubblebatch -q simulate --threads 1`` with a wall-time limit (``--timeout``, 60 s).
+Each runs as ``bubblebatch -q simulate --threads 1 --time-limit T`` with T 10 s below the harness's
+wall-time limit (``--timeout``, 60 s), as a farm job with a time limit runs it.
 
-Outcome by exit code (bubblebatch/errors.py): 0 done, 4 stopped by the substep guard, 2 refused (at
-validation), 5 failed (divergence past its retries); anything else, a traceback in its output, a
-shot past the time limit or a NaN/Inf in a file it wrote (the particle and water arrays of its HDF5
+Outcome by exit code (bubblebatch/errors.py): 0 done, 4 stopped by the substep guard or 3 at its
+``--time-limit`` (both checkpointed: "guarded"), 2 refused (at validation), 5 failed (divergence past
+its retries); anything else, a traceback in its output, a shot the harness had to kill or a NaN/Inf in a file it wrote (the particle and water arrays of its HDF5
 frame caches and checkpoints, positions, velocities and widths of its USD caches, every float of its
 PLY caches) counts as a crash.
 One line per shot, and last: ``stress: D done, G guarded, R refused, F failed, C crashes``, with the
@@ -34,7 +35,7 @@ import numpy as np
 
 from bubblebatch.shot.validate import STEP_DEFAULTS
 
-OUTCOMES = {0: "done", 4: "guarded", 2: "refused", 5: "failed"}
+OUTCOMES = {0: "done", 4: "guarded", 3: "guarded", 2: "refused", 5: "failed"}  # 3: stopped at --time-limit
 
 
 def _toml(v) -> str:
@@ -321,10 +322,15 @@ def nonfinite_files(run_dir: Path) -> list[str]:
     return bad
 
 
+TIME_LIMIT_MARGIN_S = 10.0  # --time-limit this far below the harness's kill: process start, checkpoint, exit
+
+
 def run_shot(path: Path, timeout: float) -> tuple[int | None, float, str]:
     t0 = time.perf_counter()
     try:
-        p = subprocess.run([sys.executable, "-m", "bubblebatch", "-q", "simulate", str(path), "--threads", "1"],
+        # the run's own wall-clock guard stops it (checkpointed, exit 3) before the harness would kill it
+        limit = ["--time-limit", f"{max(timeout - TIME_LIMIT_MARGIN_S, 1.0):g}"]
+        p = subprocess.run([sys.executable, "-m", "bubblebatch", "-q", "simulate", str(path), "--threads", "1", *limit],
                            capture_output=True, text=True, timeout=timeout, cwd=path.parent)
         return p.returncode, time.perf_counter() - t0, p.stdout + p.stderr
     except subprocess.TimeoutExpired as err:

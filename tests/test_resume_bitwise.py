@@ -164,8 +164,8 @@ def test_a_run_stopped_by_a_signal_mid_frame_resumes_to_the_same_bits(tiny_shot,
     stops = []
 
     class Recorded(run_module.StopRequested):
-        def __init__(self):
-            super().__init__()
+        def __init__(self, *args):
+            super().__init__(*args)
             stops.append(self)
 
     def substep(self, frame, substeps, particles):  # SIGTERM as the second substep of frame 3 ends
@@ -182,5 +182,24 @@ def test_a_run_stopped_by_a_signal_mid_frame_resumes_to_the_same_bits(tiny_shot,
     run(["resume", str(split), "--frames", ":4"])
     a, b = final_state(straight), final_state(split)
     assert len(a.particles) > 20, "the test needs bubbles in flight"
+    assert checkpoint.state_digest(a) == checkpoint.state_digest(b)
+    assert_same_frame_caches(straight, split, range(1, 5))
+
+
+def test_a_run_stopped_at_its_time_limit_exits_3_and_resumes_to_the_same_bits(tiny_shot, tmp_path):
+    import json
+
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    run(["simulate", str(tiny_shot), "--out", str(straight), "--frames", "1:4"])
+    # a limit already past when the loop starts: the run stops at its first substep, checkpointed
+    r = CliRunner().invoke(cli, ["-q", "simulate", str(tiny_shot), "--out", str(split), "--frames", "1:4",
+                                 "--time-limit", "1e-9"])
+    assert r.exit_code == 3, r.output
+    status = json.loads((split / "status.json").read_text())
+    assert status["state"] == "stopped" and "--time-limit" in status["reason"], status
+    assert final_state(split).clock.frame == 1
+    run(["resume", str(split), "--time-limit", "3600"])
+    a, b = final_state(straight), final_state(split)
+    assert a.clock.frame == b.clock.frame == 4
     assert checkpoint.state_digest(a) == checkpoint.state_digest(b)
     assert_same_frame_caches(straight, split, range(1, 5))

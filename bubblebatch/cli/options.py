@@ -8,6 +8,10 @@ set_option = click.option("--set", "overrides", multiple=True, metavar="SECTION.
                           help="Override a shot key (validated like the file); repeatable.")
 threads_option = click.option("--threads", type=click.IntRange(1, 1024), default=None,
                               help="Worker threads for the compiled kernels (default: all cores).")
+time_limit_option = click.option(
+    "--time-limit", "time_limit", type=click.FloatRange(min=0, min_open=True), default=None, metavar="SECONDS",
+    help="Stop after this much wall time, at a substep, with a checkpoint (exit 3); `resume` continues it "
+         "to the same bits. For a farm's job limit.")
 
 workers_option = click.option("--workers", type=click.IntRange(1, 4096), default=None,
                               help="Local Dask worker processes of one thread each (default: all cores).")

@@ -7,7 +7,7 @@ import logging
 import click
 
 from ..errors import EXIT_STOPPED
-from .options import apply_threads, parse_frames, set_option, threads_option
+from .options import apply_threads, parse_frames, set_option, threads_option, time_limit_option
 
 log = logging.getLogger("bubblebatch")
 
@@ -19,10 +19,14 @@ log = logging.getLogger("bubblebatch")
 @click.option("--frames", default=None, metavar="START:END", help="Frame range, overriding the shot's.")
 @click.option("--overwrite", is_flag=True, help="Replace a run already in the output folder.")
 @threads_option
+@time_limit_option
 @set_option
 @click.pass_context
-def command(ctx, shot_file, out_dir, frames, overwrite, threads, overrides):
+def command(ctx, shot_file, out_dir, frames, overwrite, threads, time_limit, overrides):
     """Run SHOT (a TOML shot file) and write caches, exports and checkpoints."""
+    from ..sim.run import StopRequested
+
+    stop = StopRequested.after(time_limit)  # the limit counts from here: loading and compiling included
     from ..shot.load import load_shot, toml_string
     from ..sim.progress import Progress
     from ..sim.session import start_run
@@ -37,7 +41,8 @@ def command(ctx, shot_file, out_dir, frames, overwrite, threads, overrides):
         extra.append(f"output.dir={toml_string(out_dir)}")
     shot = load_shot(shot_file, extra)
     apply_threads(threads)
-    result = start_run(shot, overwrite=overwrite, progress=Progress(enabled=ctx.obj["quiet"] == 0))
+    result = start_run(shot, overwrite=overwrite, progress=Progress(enabled=ctx.obj["quiet"] == 0),
+                       stop=stop)
     run_dir = shot.cfg["output"]["dir"]
     if result.state == "stopped":
         click.echo(f"stopped at frame {result.frame}; continue with: bubblebatch resume {run_dir}", err=True)

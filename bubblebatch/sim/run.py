@@ -35,13 +35,29 @@ log = logging.getLogger("bubblebatch")
 
 
 class StopRequested:
-    """Set by SIGINT/SIGTERM; the loop stops at the next substep boundary after writing a checkpoint."""
+    """Set by SIGINT/SIGTERM, or due at a wall-clock deadline (``time.monotonic()`` seconds, the
+    ``--time-limit`` of simulate/resume): the loop stops at the next substep boundary after writing a
+    checkpoint, as a farm's job limit would kill it, but resumable."""
 
-    def __init__(self):
+    def __init__(self, deadline: float | None = None, limit_s: float | None = None):
         self.signal: int | None = None
+        self.deadline, self.limit_s = deadline, limit_s
+
+    @classmethod
+    def after(cls, limit_s: float | None) -> "StopRequested":
+        """Due ``limit_s`` wall seconds from now (never, for None)."""
+        return cls(None if limit_s is None else time.monotonic() + limit_s, limit_s)
 
     def __call__(self, signum, _frame):
         self.signal = signum
+
+    def reason(self) -> str | None:
+        """Why the loop must stop now, or None."""
+        if self.signal is not None:
+            return f"stopped by {signal.Signals(self.signal).name}"
+        if self.deadline is not None and time.monotonic() >= self.deadline:
+            return f"stopped at the wall-clock limit (--time-limit {self.limit_s:g} s)"
+        return None
 
     def install(self):
         if threading.current_thread() is not threading.main_thread():
@@ -75,9 +91,10 @@ class RunResult:
 
 class Simulation:
     def __init__(self, shot, run_dir: Path, state: SimState, *, progress: Progress | None = None,
-                 good: SimState | None = None):
+                 good: SimState | None = None, stop: StopRequested | None = None):
         """``good``: the last whole frame before ``state``, when ``state`` is in the middle of a frame (a
-        resume from a checkpoint that a signal wrote): a retry of this frame starts from it."""
+        resume from a checkpoint that a signal wrote): a retry of this frame starts from it. ``stop``
+        carries a wall-clock deadline, if the run has one."""
         self.shot = shot
         self.cfg = shot.cfg
         self.run_dir = Path(run_dir)
@@ -86,7 +103,7 @@ class Simulation:
         self._build(state)
         self.good = good if good is not None else self._snapshot()  # the last good frame, kept in memory
         self.progress = progress or Progress(enabled=False)
-        self.stop = StopRequested()
+        self.stop = stop or StopRequested()
         self.last_checkpoint: Path | None = None
         self.frame_end = self.cfg["shot"]["frame_end"]
 
@@ -183,7 +200,7 @@ class Simulation:
                     try:
                         advanced = self._advance(frame, 0.5 ** len(redone))
                         if advanced is None:
-                            return self._stopped_by_signal()
+                            return self._stopped()
                         self.guard.check_frame(self.state, self.stages)
                         break
                     except FrameDiverged as err:
@@ -257,13 +274,13 @@ class Simulation:
 
     def _advance(self, frame: int, dt_scale: float) -> tuple[int, float, float] | None:
         """Substeps to the end of ``frame`` with the stability limits scaled by ``dt_scale``; returns
-        (substeps, dt_min, dt_max), or None when a signal asks to stop."""
+        (substeps, dt_min, dt_max), or None when a signal or the deadline asks to stop."""
         st, solver = self.state, self.cfg["solver"]
         t_end = frame_end_time(self.cfg, frame)
         self.guard.start_frame(frame, dt_scale)
         dt_min, dt_max = math.inf, 0.0
         while st.clock.time < t_end:
-            if self.stop.signal is not None:
+            if self.stop.reason() is not None:
                 return None
             for s in self.stages:
                 s.prepare(st)
@@ -284,17 +301,16 @@ class Simulation:
             self.progress.substep(frame, st.clock.frame_substeps, len(st.particles))
         return st.clock.frame_substeps, dt_min, dt_max
 
-    def _stopped_by_signal(self) -> RunResult:
+    def _stopped(self) -> RunResult:
         st = self.state
         keep = None
         if st.clock.frame_substeps:  # mid-frame: the frame a retry of this one starts from is kept beside it
             self._checkpoint_good()
             keep = 2
         ck = self._checkpoint(keep)
-        name = signal.Signals(self.stop.signal).name
-        self._status("stopped", None, reason=f"stopped by {name}")
-        log.warning("stopped by %s at frame %d, substep %d; checkpoint %s", name, st.clock.frame, st.clock.substep,
-                    ck.name)
+        why = self.stop.reason()
+        self._status("stopped", None, reason=why)
+        log.warning("%s at frame %d, substep %d; checkpoint %s", why, st.clock.frame, st.clock.substep, ck.name)
         return RunResult("stopped", st.clock.frame, ck)
 
     def _diverged(self, err: FrameDiverged, retried: int) -> SimulationDiverged:

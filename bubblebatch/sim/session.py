@@ -12,12 +12,14 @@ from ..io.atomic import write_failure
 from ..shot.estimate import shot_warnings
 from ..shot.load import parse_shot_text, toml_string
 from .progress import Progress
-from .run import RunResult, Simulation, initial_state
+from .run import RunResult, Simulation, StopRequested, initial_state
 
 log = logging.getLogger("bubblebatch")
 
 
-def start_run(shot, *, overwrite: bool, progress: Progress | None = None) -> RunResult:
+def start_run(shot, *, overwrite: bool, progress: Progress | None = None,
+              stop: StopRequested | None = None) -> RunResult:
+    """Run ``shot`` from its first frame into its output.dir; ``stop`` may carry a wall-clock deadline."""
     run_dir = Path(shot.cfg["output"]["dir"])
     rundir.prepare_run_dir(run_dir, overwrite)
     try:
@@ -28,12 +30,12 @@ def start_run(shot, *, overwrite: bool, progress: Progress | None = None) -> Run
         raise RunFailed(f"{run_dir}: cannot write the run's files ({write_failure(err)})") from None
     for w in shot_warnings(shot.cfg):
         log.warning("%s: %s", shot.path, w)
-    return _run_from_the_start(shot, run_dir, progress)
+    return _run_from_the_start(shot, run_dir, progress, stop)
 
 
-def _run_from_the_start(shot, run_dir: Path, progress: Progress | None) -> RunResult:
+def _run_from_the_start(shot, run_dir: Path, progress: Progress | None, stop: StopRequested | None) -> RunResult:
     """The shot from its first frame (the initial state is frame_start) into ``run_dir``."""
-    sim = Simulation(shot, run_dir, initial_state(shot.cfg), progress=progress)
+    sim = Simulation(shot, run_dir, initial_state(shot.cfg), progress=progress, stop=stop)
     if shot.cfg["targets"]:
         from ..control.report import target_lines
 
@@ -64,7 +66,7 @@ def load_run_shot(run_dir: Path, frame_end: int | None = None):
 
 
 def resume_run(run_dir: Path, *, frame_end: int | None, force: bool,
-               progress: Progress | None = None) -> RunResult:
+               progress: Progress | None = None, stop: StopRequested | None = None) -> RunResult:
     """Continue a run from its newest good checkpoint; a run with none (killed before its first one)
     starts again from the shot's first frame, rewriting its frames as a straight run writes them."""
     run_dir = Path(run_dir)
@@ -75,7 +77,7 @@ def resume_run(run_dir: Path, *, frame_end: int | None, force: bool,
         rundir.check_writable(run_dir)
         rundir.remove_tmp_files(run_dir)
         log.warning("%s; running %s again from frame %d", err, run_dir, shot.cfg["shot"]["frame_start"])
-        return _run_from_the_start(shot, run_dir, progress)
+        return _run_from_the_start(shot, run_dir, progress, stop)
     if attrs.get("shot_hash") != shot.hash and not force:
         raise UserError(f"{path}: checkpoint was written by a different shot than {run_dir / 'shot.toml'} "
                         f"(hash {str(attrs.get('shot_hash'))[:12]} vs {shot.hash[:12]}); pass --force to resume anyway")
@@ -88,7 +90,7 @@ def resume_run(run_dir: Path, *, frame_end: int | None, force: bool,
     log.info("resuming %s from %s (frame %d, substep %d)", run_dir, path.name, state.clock.frame,
              state.clock.substep)
     good = _frame_before(run_dir, state) if state.clock.frame_substeps else None
-    sim = Simulation(shot, run_dir, state, progress=progress, good=good)
+    sim = Simulation(shot, run_dir, state, progress=progress, good=good, stop=stop)
     sim.last_checkpoint = path
     stats = rundir.StatsLog(run_dir / "stats.jsonl", keep_up_to_frame=state.clock.frame)
     first = not cache_path(run_dir, shot.name, state.clock.frame).exists() and state.clock.frame_substeps == 0
