@@ -382,6 +382,8 @@ def main(argv=None) -> int:
         code, wall, out = run_shot(path, args.timeout)
         state = OUTCOMES.get(code, "crash")
         why = ""
+        if code == 3:
+            why = "stopped at its --time-limit, checkpointed"
         if code is None:
             state, why = "crash", f"past {args.timeout:g} s"
         elif "Traceback" in out:
