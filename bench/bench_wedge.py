@@ -10,7 +10,9 @@ Dask, the cluster's start-up included):
 * ``loop x1``: one process running the four variants one after another through ``sim.session.start_run``
   with one Numba thread (what a script of ``simulate --threads 1`` calls does, without their start-ups);
 * ``loop x2``: the same with two Numba threads;
-* ``wedge 1w`` and ``wedge 2w``: ``bubblebatch wedge --workers 1`` / ``--workers 2`` (one thread each).
+* ``wedge 1w`` and ``wedge 2w``: ``bubblebatch wedge --workers 1`` / ``--workers 2`` (one thread each);
+* ``2 loops``: two ``loop x1`` processes at once, variants 1, 3 and 2, 4: the 2-worker wedge's work
+  without Dask, so its speed-up is what this machine gives two processes of this simulation.
 
 Dask overhead is ``wedge 1w / loop x1 - 1``, and, less exposed to the machine's load, the difference of
 their seconds outside the variants' own runs (start-up, cluster, scheduling) over the wedge's wall; the
@@ -43,9 +45,12 @@ from bubblebatch.jit import set_threads
 from bubblebatch.shot.load import load_shot, toml_string
 from bubblebatch.sim.session import start_run
 shot_file, out, threads, frames = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+which = [int(x) for x in sys.argv[5].split(",")] if len(sys.argv) > 5 else None  # 1-based variants to run
 set_threads(threads)
 walls = []
 for i, c in enumerate({values!r}, 1):
+    if which is not None and i not in which:
+        continue
     t = time.perf_counter()
     shot = load_shot(shot_file, [f"bubbles.cohesion={{c}}", f"shot.frame_end={{frames}}",
                                  f"output.dir={{toml_string(out + '/v%d' % i)}}"])
@@ -59,8 +64,15 @@ def _timed(cmd: list[str]) -> float:
     return _run(cmd)[0]
 
 
-def _run(cmd: list[str]) -> tuple[float, str]:
-    """Wall seconds of a command, and its standard output."""
+def _run(cmd: list) -> tuple[float, str]:
+    """Wall seconds of a command (or of a list of commands run at once), and its standard output."""
+    if cmd and isinstance(cmd[0], list):
+        t = time.perf_counter()
+        procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT) for c in cmd]
+        outs = [p.communicate() for p in procs]
+        if any(p.returncode for p in procs):
+            raise RuntimeError(f"{cmd} failed:\n" + "\n".join(o + e for o, e in outs))
+        return time.perf_counter() - t, "".join(o for o, _ in outs)
     t = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if r.returncode != 0:
@@ -97,6 +109,9 @@ def main(argv: list[str] | None = None) -> None:
             "loop x2": lambda out: [py, "-c", loop, str(DEMO), str(out), "2", frames],
             "wedge 1w": lambda out: bb + ["wedge", str(DEMO), *vary, "--out", str(out), "--workers", "1"],
             "wedge 2w": lambda out: bb + ["wedge", str(DEMO), *vary, "--out", str(out), "--workers", "2"],
+            # the same work as "wedge 2w" without Dask: two plain processes, variants 1, 3 and 2, 4
+            "2 loops": lambda out: [[py, "-c", loop, str(DEMO), str(out), "1", frames, "1,3"],
+                                    [py, "-c", loop, str(DEMO), str(out), "1", frames, "2,4"]],
         }
         _timed(configs["wedge 2w"](tmp / "warm"))  # compile or load the kernels once
         times: dict[str, list[float]] = {k: [] for k in configs}
@@ -108,7 +123,7 @@ def main(argv: list[str] | None = None) -> None:
                 load.append(os.getloadavg()[0])
                 wall, stdout = _run(cmd(out_dir))
                 times[name].append(wall)
-                if name != "wedge 2w":  # two workers' variants overlap: their sum is not inside the wall
+                if name not in ("wedge 2w", "2 loops"):  # overlapping variants: their sum is not in the wall
                     outside[name].append(wall - _in_variants(name, out_dir, stdout))
             ceiling.append(_two_process_ceiling(py))
         med = {k: statistics.median(v) for k, v in times.items()}
@@ -122,6 +137,7 @@ def main(argv: list[str] | None = None) -> None:
         results["dask_overhead_outside_variants"] = round((med_out["wedge 1w"] - med_out["loop x1"]) / med["wedge 1w"], 4)
         results["speedup_2_workers"] = round(med["wedge 1w"] / med["wedge 2w"], 3)
         results["loop_2_threads_speedup"] = round(med["loop x1"] / med["loop x2"], 3)
+        results["two_plain_processes_speedup"] = round(med["loop x1"] / med["2 loops"], 3)
         results["machine_two_process_ceiling"] = [round(c, 3) for c in ceiling]
         results["machine_two_process_ceiling_median"] = round(statistics.median(ceiling), 3)
         print(f"4-variant wedge of the demo, {args.frames - 1} frames each, median of {args.repeat} (wall s, fresh processes):")
@@ -136,6 +152,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  2 workers vs 1: {results['speedup_2_workers']:.2f}x   (goal >= 1.8x on 2 free cores); "
               f"the machine's ceiling in the same run (2 CPU loops vs 1): "
               f"{results['machine_two_process_ceiling_median']:.2f}x ({', '.join(f'{c:.2f}' for c in ceiling)})")
+        print(f"  two plain processes (2 loops) vs loop x1: {results['two_plain_processes_speedup']:.2f}x "
+              f"(the same work as the 2-worker wedge, without Dask)")
         print(f"  loop at 2 threads vs 1: {results['loop_2_threads_speedup']:.2f}x")
 
         if not args.skip_preview:
