@@ -75,7 +75,10 @@ def kernel(fn=None, *, parallel: bool | str = False, inline: bool = False):
     specialised for that constant (and loops over samples vectorise). Numba's IR inliner is less tried
     than its compiler: inlining pls._clamp3 silently changed the particle seeding, and
     extrapolate._face_cells fails to compile inlined, so only helpers whose callers are checked against
-    a NumPy or brute-force reference are inlined.
+    a NumPy or brute-force reference are inlined. The IR inliner also reruns a callee's untyped pipeline
+    and deep-copies its IR at every call site, nested sites included, so a helper that takes no constant
+    to specialise on (the trilinear weights and blends of water/sampling.py) is a plain kernel: LLVM
+    inlines it as well, for a third less cold compile of a water shot at the same run time.
     """
 
     def wrap(f):

@@ -6,8 +6,9 @@ components are u (nx+1, ny, nz) at ``x = origin_x + i*dx`` (y, z at cell centres
 w (nx, ny, nz+1) likewise. A point outside the samples is clamped to the outermost samples (constant
 extrapolation), which is what the solid box walls want for φ and the tangential velocity.
 
-Three tiers, as elsewhere in the package: ``trilerp`` (serial, per point, inlined by the advection and
-particle kernels), ``_sample_*_points`` (``prange`` drivers, one output row per point, so the bits do
+Three tiers, as elsewhere in the package: ``trilerp`` (serial, per point; a plain kernel that LLVM
+inlines into the advection and particle loops, see ``jit.kernel`` on why not Numba's IR inliner),
+``_sample_*_points`` (``prange`` drivers, one output row per point, so the bits do
 not depend on the thread count) and the public wrappers, which validate and convert their input.
 """
 
@@ -25,7 +26,7 @@ CELL_OFFSET = (0.5, 0.5, 0.5)
 CELL, U_FACE, V_FACE, W_FACE = 0, 1, 2, 3
 
 
-@kernel(inline=True)
+@kernel
 def _axis_weight(g, n):
     """Lower sample index and upper weight along one axis for the index-space coordinate ``g``.
 
@@ -38,7 +39,7 @@ def _axis_weight(g, n):
     return i, g - i
 
 
-@kernel(inline=True)
+@kernel
 def blend_corners(q000, q100, q010, q110, q001, q101, q011, q111, fx, fy, fz):
     """Trilinear blend of the 8 corner values q_abc (a, b, c: 0 lower, 1 upper along x, y, z) with upper
     weights (fx, fy, fz): along x first, then y, then z."""
@@ -51,14 +52,14 @@ def blend_corners(q000, q100, q010, q110, q001, q101, q011, q111, fx, fy, fz):
     return c0 * (1.0 - fz) + c1 * fz
 
 
-@kernel(inline=True)
+@kernel
 def upper_corner(i, n):
     """The upper sample index beside lower index ``i`` from ``_axis_weight`` on an axis of n samples:
     min(i + 1, n - 1) for such an i, as an offset that does not depend on i (cheaper in loops)."""
     return i + (1 if n > 1 else 0)
 
 
-@kernel(inline=True)
+@kernel
 def _blend(q, i, fx, j, fy, k, fz):
     """Trilinear blend of the 2x2x2 samples of q from (i, j, k) with upper weights (fx, fy, fz), for
     lower indices from ``_axis_weight`` (so i <= nx - 2, or i = 0 on an axis of one sample)."""
@@ -68,7 +69,7 @@ def _blend(q, i, fx, j, fy, k, fz):
                          q[i, j, k1], q[i1, j, k1], q[i, j1, k1], q[i1, j1, k1], fx, fy, fz)
 
 
-@kernel(inline=True)
+@kernel
 def trilerp(q, gx, gy, gz):
     """Trilinear interpolation of ``q`` at index-space coordinates (gx, gy, gz) (sample (i,j,k) at i,j,k)."""
     nx, ny, nz = q.shape
@@ -78,7 +79,7 @@ def trilerp(q, gx, gy, gz):
     return _blend(q, i, fx, j, fy, k, fz)
 
 
-@kernel(inline=True)
+@kernel
 def trilerp_minmax(q, gx, gy, gz):
     """Minimum and maximum of the 2x2x2 samples ``trilerp`` would blend at (gx, gy, gz).
 
@@ -100,7 +101,7 @@ def trilerp_minmax(q, gx, gy, gz):
     return lo, hi
 
 
-@kernel(inline=True)
+@kernel
 def velocity_at_index(u, v, w, gx, gy, gz):
     """MAC velocity (m/s) at the point with grid-node coordinates (gx, gy, gz) = (x - origin) / dx.
 
