@@ -2,7 +2,7 @@
 ``python -m bench.bench_wedge [--frames N] [--repeat N] [--skip-preview]``.
 
 A 4-variant wedge (bubbles.cohesion 0.5, 0.8, 1.2, 1.5) of the demo shot's first ``--frames`` frames
-(outputs as the demo writes them; about 10 s a variant on one thread: a variant of a real wedge runs
+(outputs as the demo writes them; about 15 s a variant on one thread: a variant of a real wedge runs
 minutes, so a fixed start-up of a few seconds would swamp a 1-s variant), each configuration run as a
 fresh process and timed from its start to its end (imports, kernel loading from Numba's cache and, for
 Dask, the cluster's start-up included):
@@ -90,7 +90,7 @@ def _in_variants(name: str, out: Path, stdout: str) -> float:
 def main(argv: list[str] | None = None) -> None:
     """Print the timings; ``argv`` are this script's options (none when run by ``python -m bench``)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=12, help="frame_end of each variant (frame 1 is the start)")
+    ap.add_argument("--frames", type=int, default=24, help="frame_end of each variant (frame 1 is the start)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skip-preview", action="store_true")
     ap.add_argument("--demo-run", type=Path, default=None, help="an existing run of shots/demo.toml to preview")
