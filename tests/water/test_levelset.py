@@ -312,30 +312,18 @@ def test_initial_phi_of_a_union_with_no_surface_inside_the_grid_stays_finite():
                    "Rescaling by the mean slope of the surface cells within 2 cells gives +0.2 %, but loses 9.7 % of "
                    "the 5 mm dam break without the volume control, which this inflation now offsets")
 def test_redistancing_a_stretched_sheet_does_not_move_its_surface():
-    """Enright's deformation field (see bench/bench_enright.py) stretches a sphere of radius 0.15 into a
+    """Enright's deformation field (bench/bench_enright.py) stretches a sphere of radius 0.15 into a
     sheet one or two cells thick at 32³; over the first half period (BFECC, then redistancing, each
     step) the redistancings together should change the volume by under 1 %."""
-    n = 32
-    h, steps = 1.0 / n, 96
-    dt = 3.0 / steps
-    nodes, centres = np.arange(n + 1) * h, (np.arange(n) + 0.5) * h
-    s, pi = np.sin, np.pi
+    from bench.bench_enright import CENTRE, PERIOD, RADIUS, enright_mac
 
-    def faces(axis):
-        axes = [centres] * 3
-        axes[axis] = nodes
-        return np.meshgrid(*axes, indexing="ij")
-
-    x, y, z = faces(0)
-    u = 2.0 * s(pi * x) ** 2 * s(2 * pi * y) * s(2 * pi * z)
-    x, y, z = faces(1)
-    v = -s(2 * pi * x) * s(pi * y) ** 2 * s(2 * pi * z)
-    x, y, z = faces(2)
-    w = -s(2 * pi * x) * s(2 * pi * y) * s(pi * z) ** 2
-    phi = redistance(sphere_sdf((n, n, n), O, h, (0.35, 0.35, 0.35), 0.15), h, width=5 * h)
+    n, steps = 32, 96
+    h, dt = 1.0 / n, PERIOD / steps
+    u, v, w = enright_mac(n)
+    phi = redistance(sphere_sdf((n, n, n), O, h, CENTRE, RADIUS), h, width=5 * h)
     moved = 0.0
     for step in range(steps // 2):
-        tr = np.cos(pi * (step + 0.5) * dt / 3.0)
+        tr = np.cos(np.pi * (step + 0.5) * dt / PERIOD)  # the field's time factor at the midpoint
         phi = advect_scalar(phi, tr * u, tr * v, tr * w, O, h, dt, "bfecc")
         before = water_volume(phi, h)
         phi = redistance(phi, h, width=5 * h)
