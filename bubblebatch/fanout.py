@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import sys
 from collections.abc import Callable, Iterable, Iterator
 
 from .errors import UserError
@@ -47,13 +48,32 @@ def local_worker_config() -> dict:
     * no statistical profiler: it samples every thread's stack each 10 ms, taking the GIL from the task;
     * no ``MALLOC_TRIM_THRESHOLD_`` (Dask's nanny sets 64 KiB): with it glibc hands every freed NumPy
       buffer back to the OS, and a variant's substep arrays fault in anew each time (about 18x the minor
-      page faults of a plain process).
+      page faults of a plain process);
+    * workers forked rather than spawned where that is safe (``worker_start_method``): a spawned worker
+      imports Python, Dask and the caller's main module anew.
     """
     import dask
 
     environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
     environ.pop("MALLOC_TRIM_THRESHOLD_", None)
-    return {"distributed.worker.profile.enabled": False, "distributed.nanny.pre-spawn-environ": environ}
+    return {"distributed.worker.profile.enabled": False, "distributed.nanny.pre-spawn-environ": environ,
+            "distributed.worker.multiprocessing-method": worker_start_method()}
+
+
+def worker_start_method() -> str:
+    """``"fork"`` on Linux while this process has not started Numba's thread pool (a GNU OpenMP pool does
+    not survive a fork), else ``"spawn"``, Dask's default."""
+    if sys.platform != "linux":
+        return "spawn"
+    if "numba" in sys.modules:
+        import numba
+
+        try:
+            numba.threading_layer()
+        except ValueError:  # no parallel kernel has run here: no pool to inherit
+            return "fork"
+        return "spawn"
+    return "fork"
 
 
 def dashboard_line(client) -> str:

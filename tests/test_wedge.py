@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -213,3 +215,22 @@ def test_local_workers_run_without_the_profiler_and_malloc_trimming(monkeypatch)
     with cluster_client(workers=1) as client:
         (found,) = client.run(settings).values()
     assert found == (None, False)
+
+
+def test_local_workers_are_forked_only_while_no_numba_thread_pool_runs_here():
+    """A fresh driver forks its workers (no re-import of Dask and the package); once a parallel kernel has
+    started Numba's thread pool, whose GNU OpenMP form does not survive a fork, they are spawned."""
+    code = (
+        "import numba, numpy as np\n"
+        "from bubblebatch.fanout import worker_start_method\n"
+        "before = worker_start_method()\n"
+        "@numba.njit(parallel=True)\n"
+        "def total(a):\n"
+        "    s = 0.0\n"
+        "    for i in numba.prange(a.size):\n"
+        "        s += a[i]\n"
+        "    return s\n"
+        "total(np.ones(8))\n"
+        "print(before, worker_start_method())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == (["fork", "spawn"] if sys.platform == "linux" else ["spawn", "spawn"])
