@@ -82,10 +82,15 @@ SECTIONS: tuple[Section, ...] = (
            "rest (boxes, spheres or meshes), on = always, off = still water", choices=("auto", "on", "off")),
         _k("advection", "str", "bfecc", "", "water advection: semi-Lagrangian or BFECC (Kim et al. 2005)",
            choices=("sl", "bfecc")),
-        _k("surface", "str", "pls", "", "free surface: particle level set (Enright et al. 2002) or plain level set",
-           choices=("pls", "levelset")),
+        _k("surface", "str", "pls", "", "free surface: particle level set (Enright et al. 2002), plain level set, "
+           "or flip: particles carry the water and its velocity (Zhu & Bridson 2005), φ built from them",
+           choices=("pls", "levelset", "flip")),
         _k("reseed_interval", "int", 20, "substeps", "particle level set reseeding interval (0: never)",
            lo=0, hi=1_000_000),
+        _k("flip_ratio", "float", 0.95, "", "surface = flip: FLIP's share of the particles' velocity update, "
+           "the rest PIC's (1: pure FLIP, lively and noisy; 0: PIC, smooth and viscous)", lo=0, hi=1),
+        _k("flip_density_gain", "float", 20.0, "1/s", "surface = flip: rate at which the projection takes "
+           "crowded or spread-out particles back to their rest spacing (0: off)", lo=0, hi=1000),
         _k("volume_control", "float", 60.0, "1/s", "gain of the volume control (Kim et al. 2007): a divergence "
            "source in the pressure solve drives the water volume back to its start, less what left through an "
            "open top (0: off)", lo=0, hi=1000),

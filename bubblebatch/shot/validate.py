@@ -19,6 +19,15 @@ from .schema import REQUIRED, SECTION_BY_NAME, SECTIONS, Key, Section
 # resolution, so smaller grids, where the guard does not bind, need more per cell;
 # tests/water/test_solver.py checks the 128³ peak against it.
 BYTES_PER_CELL = 190
+# The same with water.surface = "flip": the particles that carry the water (8 a water cell, 62 B each:
+# position, velocity, sort slot) on top of the grid's share; measured on a half-full 64³ tank, 167 B/cell
+# at the substep's peak and 248 B/cell of particles.
+BYTES_PER_CELL_FLIP = 430
+
+
+def bytes_per_cell(cfg: dict) -> int:
+    """The water grid's estimated peak bytes per cell for this shot's surface method."""
+    return BYTES_PER_CELL_FLIP if cfg.get("water", {}).get("surface") == "flip" else BYTES_PER_CELL
 
 # solver.cfl and solver.force_cfl when the shot gives none, by bubbles.pressure: the implicit pressure is
 # stable at one particle diameter a substep with the force limit read from the explicit terms only; the
@@ -343,7 +352,7 @@ def _check_emitter_load(cfg: dict, ok, problems: list[str]) -> None:
     if biggest is None or not ok("domain.voxel_size", "domain.memory_limit_gb"):
         return
     cells = math.prod(max(1, math.ceil((b - a) / dom["voxel_size"])) for a, b in zip(lo, hi))
-    grid_gb = cells * BYTES_PER_CELL / 2**30
+    grid_gb = cells * bytes_per_cell(cfg) / 2**30
     need_gb = grid_gb + total * estimate.BYTES_PER_PARTICLE / 2**30
     if need_gb > dom["memory_limit_gb"] and grid_gb <= dom["memory_limit_gb"]:
         i, _ = biggest
@@ -379,7 +388,7 @@ def _check_relations(cfg: dict, shot_dir: Path, problems: list[str], bad: set[st
         box_ok = False
     if box_ok and ok("domain.voxel_size", "domain.memory_limit_gb"):
         cells = math.prod(max(1, math.ceil((b - a) / dom["voxel_size"])) for a, b in zip(lo, hi))
-        need_gb = cells * BYTES_PER_CELL / 2**30
+        need_gb = cells * bytes_per_cell(cfg) / 2**30
         if need_gb > dom["memory_limit_gb"]:
             problems.append(f"domain.voxel_size: the grid would need about {need_gb:.1f} GiB ({cells:,} cells), "
                             f"above domain.memory_limit_gb = {dom['memory_limit_gb']:g} (got {dom['voxel_size']:g})")

@@ -56,6 +56,16 @@ def _add_to_water_cells(rows, label, b, value):
                 b[ip, jp, kp] += value
 
 
+@kernel(parallel="auto")
+def _add_field_to_water_cells(rows, label, b, field, scale):
+    # b_c += scale field_c in every water cell (a divergence target that varies from cell to cell)
+    for t in prange(rows.shape[0]):
+        ip, jp, k0, k1 = rows[t, 0], rows[t, 1], rows[t, 2], rows[t, 3]
+        for kp in range(k0, k1):
+            if label[ip, jp, kp] == WATER:
+                b[ip, jp, kp] += scale * field[ip - 1, jp - 1, kp - 1]
+
+
 @kernel
 def _nb_x(x, phi, label, lab, ip, jp, kp, di, dj, dk, dx, theta_min):
     """x of the neighbour (ip+di, ...) of water cell (ip, jp, kp) with label ``lab``: the ghost value
@@ -162,7 +172,7 @@ def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: boo
             solid=None, theta_min: float = 0.01, tolerance: float = 1e-6, max_iterations: int = 200,
             method: str = "mgpcg", gravity: float = 0.0, guess: np.ndarray | None = None,
             guess_prev: np.ndarray | None = None, guess_ratio: float = 0.0,
-            scratch: work.Scratch | None = None, divergence: float = 0.0) -> ProjectResult:
+            scratch: work.Scratch | None = None, divergence: float = 0.0, cell_divergence=None) -> ProjectResult:
     """Make the MAC velocity (u, v, w) (m/s, modified in place) divergence-free in the water φ < 0.
 
     p = 0 on the free surface (ghost fluid, eq. 3), zero normal velocity on the box walls (the top too
@@ -174,7 +184,8 @@ def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: boo
     guess_ratio = dt / the last substep's dt. ``scratch``: where the right-hand side, the first guess and
     the solve's work vectors live (see ``solve``); the result's x is new. ``divergence`` (1/s): ask
     ∇·u = divergence in every water cell instead of 0, b_c += divergence dx² in eq. (2) (the volume
-    control's source, volume.py); 0 leaves b as it is.
+    control's source, volume.py); 0 leaves b as it is. ``cell_divergence``: an (nx, ny, nz) array (1/s)
+    asked on top of it, cell by cell (FLIP's particle density correction, flip.py).
     """
     system = assemble(phi, dx, open_top=open_top, up_axis=up_axis, solid=solid, theta_min=theta_min)
     if gravity:
@@ -183,6 +194,10 @@ def project(u, v, w, phi, dx: float, dt: float, density: float, *, open_top: boo
     if divergence:
         f = system.fine
         _add_to_water_cells(f.rows, f.label, b, float(divergence) * dx * dx, parallel=f.par)
+    if cell_divergence is not None:
+        f = system.fine
+        _add_field_to_water_cells(f.rows, f.label, b, np.ascontiguousarray(cell_divergence, np.float64),
+                                  dx * dx, parallel=f.par)
     x0 = None
     try:
         if guess is not None:

@@ -18,6 +18,10 @@ One substep of ``WaterSolver.step(dt)`` reads like the method (Enright, Marschne
                        is mostly hydrostatic and changes little, so it needs fewer iterations for
                        the same stopping test
 
+With ``surface = "flip"`` the particles carry the water and its velocity instead (flip.py, Zhu &
+Bridson 2005): 1. extrapolate, 2.-3. advect the particles and build φ from them, u* from their
+velocities, 4.-5. as above, then the particles take the projection's change of velocity.
+
 Gravity comes after advection, beside the projection (the operator splitting of Stam 1999 and Bridson 2015):
 added before advection, its unprojected increment would carry φ down by g dt² every substep, and a
 tank at rest would lose water.
@@ -42,7 +46,7 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
-from . import advect, levelset, pls, pressure, sampling
+from . import advect, flip, forcing, levelset, pls, pressure, sampling
 from .volume import VolumeControl, top_outflow
 from .scratch import Recycled, Scratch
 from .extrapolate import DIV_FREE_BAND, extrapolate_velocity, layers_for
@@ -51,7 +55,7 @@ from .grid import (
     tile_list, tile_shape,
 )  # fmt: skip
 
-SURFACES = ("pls", "levelset")
+SURFACES = ("pls", "levelset", "flip")
 VOLUME_GAIN = 60.0  # 1/s: the volume control's default gain k (volume.VolumeControl)
 MAX_GUESS_RATIO = 2.0  # the pressure guess looks at most two of the last substep's lengths ahead
 
@@ -74,7 +78,9 @@ class WaterSettings:
     pressure_warm_start: bool = True     # start each solve from the last substep's pressure
     theta_min: float = 0.01              # ghost-fluid clamp θ ≥ theta_min (Gibou 2002)
     advection: str = "bfecc"             # "sl" or "bfecc"
-    surface: str = "pls"                 # "pls" (particle level set) or "levelset"
+    surface: str = "pls"                 # "pls" (particle level set), "levelset" or "flip" (flip.py)
+    flip_ratio: float = flip.FLIP_RATIO  # FLIP's share of the particle velocity update (surface "flip")
+    flip_density_gain: float = flip.DENSITY_GAIN  # 1/s: FLIP's particle density correction (0: off)
     reseed_interval: int = 20            # PLS reseeding every this many substeps (0: never)
     pls_per_cell: int = 16               # PLS particles per band cell
     redistance_interval: int = 1         # redistance φ every this many substeps (0: never)
@@ -101,6 +107,10 @@ class WaterSettings:
             raise ValueError("need 0 < theta_min <= 1, dx > 0, density > 0, gravity >= 0")
         if self.pressure_max_iterations < 1 or not self.pressure_tolerance > 0:
             raise ValueError("need pressure_max_iterations >= 1 and pressure_tolerance > 0")
+        if not 0.0 <= self.flip_ratio <= 1.0:
+            raise ValueError(f"flip_ratio must be in [0, 1], got {self.flip_ratio}")
+        if not (self.flip_density_gain >= 0.0 and math.isfinite(self.flip_density_gain)):
+            raise ValueError(f"flip_density_gain must be finite and >= 0, got {self.flip_density_gain}")
         if not (self.volume_gain >= 0.0 and math.isfinite(self.volume_gain)):
             raise ValueError(f"volume_gain must be finite and >= 0, got {self.volume_gain}")
         if min(self.reseed_interval, self.redistance_interval, self.pls_per_cell - 1, self.redistance_band) < 0:
@@ -167,7 +177,8 @@ class WaterSolver:
     """
 
     def __init__(self, settings: WaterSettings, phi: np.ndarray, *, velocity=None, solid=None,
-                 _pls: pls.ParticleLevelSet | None = None, _steps: int = 0, _active=None, _pressure=None,
+                 _pls: pls.ParticleLevelSet | None = None, _flip: flip.FlipParticles | None = None,
+                 _steps: int = 0, _active=None, _pressure=None,
                  _pressure_prev=None, _pressure_dt: float = 0.0, _control: dict | None = None):
         self.settings = s = settings
         shape = s.shape
@@ -191,6 +202,11 @@ class WaterSolver:
         if s.surface == "pls":
             self.pls = _pls if _pls is not None else pls.ParticleLevelSet.seeded(self._phi, s.origin, s.dx, s.seed,
                                                                                self._pls_params())
+        self.flip = _flip
+        if s.surface == "flip" and _flip is None:  # the water's particles, and φ as they give it
+            self.flip = flip.FlipParticles(shape, s.origin, s.dx, s.seed, s.flip_ratio)
+            self.flip.seed_from(self._phi, *self.grid.faces())
+            self._phi = self.flip.surface(self._phi, s.redistance_band * s.dx)
         self._stats = _Stats(step=self.steps)
         self._max_speed = max_water_speed(*self.grid.faces(), self._phi)
         self._layers = layers_for(s.cfl, s.advection)
@@ -255,6 +271,15 @@ class WaterSolver:
     def velocity_at(self, points) -> np.ndarray:
         """(n, 3) water velocity (m/s) at world points (n, 3), trilinear from the MAC faces."""
         return sampling.sample_mac(self.grid.u, self.grid.v, self.grid.w, self.grid.origin, self.grid.dx, points)
+
+    def add_impulses(self, points, impulses) -> None:
+        """Add momentum impulses (n, 3) N s at world points (n, 3) to the water (forcing.add_impulses): to
+        the face velocities, and with FLIP also to the particles that carry them (the next substep's
+        velocity comes from the particles)."""
+        g = self.grid
+        forcing.add_impulses(g.u, g.v, g.w, g.origin, g.dx, self.settings.density, points, impulses)
+        if self.flip is not None:
+            self.flip.add_impulses(points, impulses, self.settings.density)
 
     def phi_at(self, points) -> np.ndarray:
         """(n,) signed distance (m, negative in water) at world points (n, 3), trilinear."""
@@ -351,33 +376,47 @@ class WaterSolver:
         extrapolate_velocity(u, v, w, self._phi, self._layers, tiles, solid=self.solid, open_top=s.open_top,
                              up_axis=s.up_axis, band=DIV_FREE_BAND)
         control = self._control
-        if s.open_top:  # the water that leaves through the top in this substep's advection
+        if s.open_top and self.flip is None:  # the water that leaves through the top in this substep's advection
             control.outflow += top_outflow((u, v, w)[s.up_axis], self._phi, s.up_axis, h, dt)
         t1 = time.perf_counter()
         clock["extrapolate"] = t1 - t0
-        # 2. advection of the velocity and φ through the extrapolated velocity
-        band_u, band_phi = self._advection_bands(dt)
         spare = self._recycled
-        un, vn, wn = advect.advect_velocity(u, v, w, o, h, dt, s.advection, tiles=active, band=band_u,
-                                            scratch=self._scratch,
-                                            out=[spare.take(name, q.shape) for name, q in zip("uvw", (u, v, w))])
-        phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi,
-                                   air_above=s.up_axis if s.open_top else None, scratch=self._scratch,
-                                   out=spare.take("phi", shape))
+        out_uvw = [spare.take(name, q.shape) for name, q in zip("uvw", (u, v, w))]
         probe = self.probe
-        if probe is not None:
-            probe("advect", phi)
-        t2 = time.perf_counter()
-        clock["advect"] = t2 - t1
+        escaped = 0
+        if self.flip is not None:
+            # 2.-3. FLIP: the particles move, φ and u* come from them
+            control.outflow += self.flip.advect(u, v, w, dt, outflow_axis=s.up_axis if s.open_top else None,
+                                                solid=self.solid)
+            t2 = time.perf_counter()
+            clock["advect"] = t2 - t1
+            phi = spare.take("phi", shape)
+            phi = self.flip.surface(np.empty(shape) if phi is None else phi, s.redistance_band * h)
+            un, vn, wn = (np.empty(q.shape) if a is None else a for a, q in zip(out_uvw, (u, v, w)))
+            self.flip.to_grid(un, vn, wn)
+            star = [un.copy(), vn.copy(), wn.copy()]
+            if probe is not None:
+                probe("surface", phi)
+        else:
+            # 2. advection of the velocity and φ through the extrapolated velocity
+            band_u, band_phi = self._advection_bands(dt)
+            un, vn, wn = advect.advect_velocity(u, v, w, o, h, dt, s.advection, tiles=active, band=band_u,
+                                                scratch=self._scratch, out=out_uvw)
+            phi = advect.advect_scalar(self._phi, u, v, w, o, h, dt, s.advection, tiles=active, band=band_phi,
+                                       air_above=s.up_axis if s.open_top else None, scratch=self._scratch,
+                                       out=spare.take("phi", shape))
+            if probe is not None:
+                probe("advect", phi)
+            t2 = time.perf_counter()
+            clock["advect"] = t2 - t1
         # 3. the surface: particle correction and periodic redistancing
         redist = s.redistance_interval > 0 and (self.steps + 1) % s.redistance_interval == 0
-        escaped = 0
         if self.pls is not None:
             self.pls.advect(u, v, w, dt, outflow_axis=s.up_axis if s.open_top else None)
             phi = self.pls.correct(phi, reinitialize=redist, overwrite=True, probe=probe)  # φ: advection's new array
             escaped = self.pls.last_escaped
             self.pls.reseed(phi)
-        elif redist:
+        elif redist and self.flip is None:
             phi = levelset.redistance(phi, h, width=s.redistance_band * h or None, out=phi)  # advection's new array
             if probe is not None:
                 probe("redistance", phi)
@@ -392,8 +431,14 @@ class WaterSolver:
             theta_min=s.theta_min, tolerance=s.pressure_tolerance, max_iterations=s.pressure_max_iterations,
             method=s.pressure_method, gravity=s.gravity, guess=guess, guess_prev=prev, guess_ratio=ratio,
             scratch=self._scratch, divergence=source,
+            cell_divergence=self.flip.density_source(phi, s.flip_density_gain)
+            if self.flip is not None and s.flip_density_gain > 0.0 else None,
         )  # fmt: skip
         control.applied(source, result.info.unknowns * h**3, dt)
+        if self.flip is not None:  # 5. the particles take the projection's change of velocity
+            for d, q in zip(star, (un, vn, wn)):
+                np.subtract(q, d, out=d)
+            self.flip.from_grid(un, vn, wn, *star)
         for name, old in zip(("u", "v", "w", "phi"), (u, v, w, self._phi)):
             spare.keep(name, old)
         self.grid.u, self.grid.v, self.grid.w = un, vn, wn
@@ -415,7 +460,8 @@ class WaterSolver:
             step=self.steps, pressure_iterations=info.iterations, pressure_residual=info.residual,
             pressure_converged=info.converged, pressure_unknowns=info.unknowns,
             active_tiles=int(active.sum()), active_fraction=float(active.mean()), max_speed=self._max_speed,
-            pls_particles=len(self.pls) if self.pls is not None else 0, pls_escaped=int(escaped),
+            pls_particles=len(self.pls if self.pls is not None else self.flip if self.flip is not None else ()),
+            pls_escaped=int(escaped),
             volume_target=control.target, volume_outflow=control.outflow, volume_correction=control.correction,
             volume_divergence=source, seconds=clock,
         )  # fmt: skip
@@ -452,6 +498,8 @@ class WaterSolver:
             d["pressure_dt"] = np.array(self._pressure_dt)
         if self.pls is not None:
             d.update({"pls_" + k: a for k, a in self.pls.to_arrays().items()})
+        if self.flip is not None:
+            d.update({"flip_" + k: a for k, a in self.flip.to_arrays().items()})
         d.update({"volume_" + k: a for k, a in self._control.to_arrays().items()})
         return d
 
@@ -469,8 +517,12 @@ class WaterSolver:
             if not sub:
                 raise ValueError("water state lacks the particle level set")
             p = pls.ParticleLevelSet.from_arrays(sub)
+        f = None
+        if settings.surface == "flip":
+            f = flip.FlipParticles.from_arrays({k[5:]: a for k, a in d.items() if k.startswith("flip_")},
+                                               settings.shape, settings.origin, settings.dx, settings.flip_ratio)
         control = {k[7:]: a for k, a in d.items() if k.startswith("volume_")}
-        out = cls(settings, d["phi"], velocity=(d["u"], d["v"], d["w"]), solid=d.get("solid"), _pls=p,
+        out = cls(settings, d["phi"], velocity=(d["u"], d["v"], d["w"]), solid=d.get("solid"), _pls=p, _flip=f,
                   _steps=int(d["steps"]), _active=d["active"], _pressure=d.get("pressure"),
                   _pressure_prev=d.get("pressure_prev"), _pressure_dt=float(d.get("pressure_dt", 0.0)),
                   _control=control or None)

@@ -12,7 +12,6 @@ import numpy as np
 
 from ..model.colliders import Colliders
 from ..model.state import SimState
-from .forcing import add_impulses
 from .levelset import initial_phi
 from .solver import WaterSettings, WaterSolver
 
@@ -24,7 +23,8 @@ def water_settings(cfg: dict) -> WaterSettings:
         up_axis="xyz".index(d["up_axis"]), open_top=d["open_top"], gravity=w["gravity"], density=w["density"],
         cfl=s["water_cfl"], pressure_tolerance=s["pressure_tolerance"],
         pressure_max_iterations=s["pressure_max_iterations"], advection=w["advection"], surface=w["surface"],
-        reseed_interval=w["reseed_interval"], volume_gain=w["volume_control"], seed=cfg["shot"]["seed"])
+        reseed_interval=w["reseed_interval"], flip_ratio=w["flip_ratio"], flip_density_gain=w["flip_density_gain"],
+        volume_gain=w["volume_control"], seed=cfg["shot"]["seed"])
 
 
 class WaterStage:
@@ -68,9 +68,7 @@ class WaterStage:
         t0 = time.perf_counter()
         if self.coupling_source is not None:
             centres, forces = self.coupling_source.drag_reaction(state)
-            s = self.solver
-            add_impulses(s.grid.u, s.grid.v, s.grid.w, s.grid.origin, s.grid.dx, self.settings.density,
-                         centres, -forces * dt)
+            self.solver.add_impulses(centres, -forces * dt)
         self.solver.step(dt)
         self._wall += time.perf_counter() - t0
         self._iterations.append(int(self.solver.last_stats(volume=False)["pressure_iterations"]))

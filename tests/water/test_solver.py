@@ -370,3 +370,25 @@ def test_the_shot_memory_estimate_covers_a_reseeding_cycle_at_128_cubed():
         reseeded |= ws.pls.substeps == 0
     assert reseeded
     assert (peak + ws.scratch_bytes) / n**3 <= BYTES_PER_CELL
+
+
+@pytest.mark.slow
+def test_the_shot_memory_estimate_covers_flip_at_128_cubed():
+    """As above with water.surface = "flip": the substep's peak, the scratch and the particles' arrays of a
+    half-full 128³ tank stay within BYTES_PER_CELL_FLIP (measured at 64³: 167 + 248 B/cell)."""
+    import tracemalloc
+
+    from bubblebatch.shot.validate import BYTES_PER_CELL_FLIP
+
+    n = 128
+    ws = WaterSolver.from_shapes(tank_settings(n, surface="flip"), fill_level=0.1)
+    ws.step(ws.max_dt())
+    peak = 0
+    for _ in range(5):
+        tracemalloc.start()
+        ws.step(ws.max_dt())
+        peak = max(peak, tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    f = ws.flip
+    held = sum(a.nbytes for a in (f.positions, f.velocities, f._order, f._starts, f.density))
+    assert (peak + ws.scratch_bytes + held) / n**3 <= BYTES_PER_CELL_FLIP
