@@ -7,7 +7,8 @@ a sphere of radius 0.15 at (0.35, 0.35, 0.35) in the unit box is stretched by
 
 reaching its thinnest at t = T/2 and returning to the sphere at t = T. We report the volume ratio V/V0
 at t = 1.5 and 3 and the wall time for each surface method (levelset, pls) and advection scheme
-(sl, bfecc) at 64³ and 100³, and beside them OpenVDB's own level set advection of the same test
+(sl, bfecc) at 64³ and 100³, for FLIP's particles (flip.py: advected by the field, φ built from them
+each step; their own volume is exact, so what changes is what their surface encloses), and beside them OpenVDB's own level set advection of the same test
 (``vdb_tool -enright``: HJ-WENO5 with TVD-RK2, a narrow-band level set tracker), measured with the
 same volume estimate. Figures are printed as a table and written to bench/out/enright.json.
 
@@ -31,6 +32,7 @@ import numpy as np
 
 from bubblebatch.water.advect import advect_scalar, tiles_covering
 from bubblebatch.water.levelset import redistance, sphere_sdf, water_volume
+from bubblebatch.water.flip import FlipParticles
 from bubblebatch.water.pls import ParticleLevelSet, PLSParams
 
 PERIOD = 3.0
@@ -107,6 +109,30 @@ def run_ours(n: int, surface: str, scheme: str, cfl: float, per_cell: int, seed:
     }  # fmt: skip
 
 
+def run_flip(n: int, cfl: float, seed: int = 2002) -> dict:
+    """The test with FLIP's particles carried by the field (TVD-RK3, midpoint velocity) and φ rebuilt
+    from them every step, as the solver does."""
+    h = 1.0 / n
+    width = BAND_CELLS * h
+    steps = 2 * math.ceil(PERIOD / 2 / (cfl * h / 2.0))
+    dt = PERIOD / steps
+    phi = redistance(sphere_sdf((n, n, n), np.zeros(3), h, CENTRE, RADIUS), h, width=width)
+    start = time.perf_counter()
+    f = FlipParticles((n, n, n), np.zeros(3), h, seed)
+    f.seed_from(phi)
+    v0 = water_volume(f.surface(np.empty((n, n, n)), width), h)
+    field = enright_mac(n)
+    ratios = {}
+    for step in range(steps):
+        tr = math.cos(math.pi * (step + 0.5) * dt / PERIOD)
+        f.advect(*(tr * q for q in field), dt)
+        if step + 1 in (steps // 2, steps):
+            ratios[f"{(step + 1) * dt:.1f}"] = water_volume(f.surface(np.empty((n, n, n)), width), h) / v0
+    return {"res": n, "surface": "flip", "scheme": "rk3-particles", "steps": steps, "cfl": cfl,
+            "v_ratio_t1.5": ratios["1.5"], "v_ratio_t3.0": ratios["3.0"],
+            "seconds": time.perf_counter() - start, "max_particles": len(f), "per_cell": 8}
+
+
 def vdb_tool_path() -> str | None:
     exe = shutil.which("vdb_tool") or ("/usr/bin/vdb_tool" if Path("/usr/bin/vdb_tool").exists() else None)
     if exe is None:
@@ -175,6 +201,8 @@ def main(argv=None) -> list[dict]:
             for scheme in ("sl", "bfecc"):
                 rows.append(run_ours(n, surface, scheme, args.cfl, args.per_cell))
                 print_table(rows[-1:])
+        rows.append(run_flip(n, args.cfl))
+        print_table(rows[-1:])
         if exe is not None:
             try:
                 rows.append(run_vdb_tool(exe, n))

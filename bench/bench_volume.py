@@ -29,7 +29,7 @@ from bubblebatch.water.solver import WaterSettings, WaterSolver
 OUT = Path(__file__).resolve().parent / "out"
 DOMAIN = ((0.0, 0.0, 0.0), (0.4, 0.5, 0.16))  # shots/dam_break.toml
 COLUMN = ((0.0, 0.0, 0.0), (0.14, 0.22, 0.16))
-STAGES = ("advect", "correct", "redistance", "correct_again")
+STAGES = ("advect", "correct", "redistance", "correct_again", "surface")  # surface: FLIP's φ from its particles
 # name: the settings that differ from the shot's (PLS + BFECC, open top, reseeding every 20 substeps)
 CONFIGS = {
     "default": {},
@@ -41,9 +41,13 @@ CONFIGS = {
     "levelset-no-control": {"surface": "levelset", "volume_gain": 0.0},
     # the particle level set as it was before deep-escaped particles were deleted (pls.PLSParams.drop_*)
     "keep-escaped-no-control": {"volume_gain": 0.0, "pls": {"drop_air": 0.0, "drop_water": 0.0}},
+    "flip": {"surface": "flip"},
+    "flip-closed": {"surface": "flip", "open_top": False},
+    "flip-no-control": {"surface": "flip", "volume_gain": 0.0},
+    "flip-closed-no-control": {"surface": "flip", "open_top": False, "volume_gain": 0.0},
 }
 DEFAULT_CONFIGS = ("default", "closed", "no-control", "closed-no-control", "keep-escaped-no-control",
-                   "levelset-no-control")
+                   "levelset-no-control", "flip", "flip-closed", "flip-no-control", "flip-closed-no-control")
 
 
 def settings_for(dx: float, overrides: dict) -> WaterSettings:
@@ -113,10 +117,11 @@ def print_stages(results: list[dict]) -> None:
 
 
 def print_series(results: list[dict]) -> None:
-    print("\nV/V0 against time (s); target: V0 less the outflow; wall time of the run")
+    print("\nV/V0 against time (s); target: V0 less the outflow at the end; worst: max |V/target - 1| over the "
+          "samples; wall time of the run")
     marks = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
     print(f"{'dx mm':>6} {'config':>22} " + " ".join(f"{m:>6}" for m in marks)
-          + f" {'min':>6} {'max':>6} {'target':>7} {'wall s':>7} {'steps':>6}")
+          + f" {'min':>6} {'max':>6} {'target':>7} {'worst %':>8} {'wall s':>7} {'steps':>6}")
     for r in results:
         t = np.array(r["times"])
         v = np.array(r["v_ratio"])
@@ -124,8 +129,10 @@ def print_series(results: list[dict]) -> None:
         for m in marks:
             i = np.flatnonzero(np.abs(t - m) < 1e-6)
             cells.append(f"{v[i[0]]:>6.3f}" if len(i) else f"{'':>6}")
+        worst = max(abs(x["v"] / (1.0 - x["outflow"]) - 1.0) for x in r["samples"])
         print(f"{1000 * r['dx']:>6.1f} {r['config']:>22} " + " ".join(cells)
-              + f" {v.min():>6.3f} {v.max():>6.3f} {r['target_ratio']:>7.3f} {r['wall_s']:>7.1f} {r['steps']:>6}")
+              + f" {v.min():>6.3f} {v.max():>6.3f} {r['target_ratio']:>7.3f} {100 * worst:>8.2f} {r['wall_s']:>7.1f}"
+              + f" {r['steps']:>6}")
 
 
 def plot(results: list[dict], path: Path) -> None:

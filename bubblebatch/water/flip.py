@@ -1,7 +1,7 @@
 """FLIP water: marker particles carry the water and its velocity (``water.surface = "flip"``).
 
 The method of Zhu & Bridson 2005 ("Animating sand as a fluid", sections 3-4; FLIP from Brackbill &
-Ruppel 1986), as Houdini's and Mantaflow's liquids use it. Each substep (solver.WaterSolver._step_flip):
+Ruppel 1986), as Houdini's and Mantaflow's liquids use it. Each substep (solver.WaterSolver.step):
 
     1. advect     the particles through the grid velocity extended into the air (TVD RK3, pls.py);
     2. surface    φ from the particles: Zhu & Bridson's blended spheres,
@@ -281,20 +281,17 @@ class FlipParticles:
         self.events += 1
         return rng
 
-    def _place(self, cells: np.ndarray, counts: np.ndarray, u, v, w, stratified: bool):
-        """``counts[c]`` new particles in flat cell ``cells[c]``, one per octant when ``stratified``
-        (counts of PER_CELL), else uniform; their velocity the grid's there."""
-        total = int(counts.sum())
+    def _place(self, cells: np.ndarray, u, v, w):
+        """PER_CELL new particles in each flat cell of ``cells``, one at a random place in each octant;
+        their velocity the grid's there (zero without a grid)."""
+        total = len(cells) * PER_CELL
         if total == 0:
             return np.zeros((0, 3)), np.zeros((0, 3))
         rng = self._rng()
-        ijk = np.stack(np.unravel_index(np.repeat(cells, counts), self.shape), axis=1).astype(np.float64)
-        jitter = rng.random((total, 3))
-        if stratified:
-            octant = np.tile(np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], np.float64),
-                             (total // PER_CELL, 1))
-            jitter = 0.5 * (octant + jitter)
-        x = np.ascontiguousarray(self.origin + (ijk + jitter) * self.dx)
+        ijk = np.stack(np.unravel_index(np.repeat(cells, PER_CELL), self.shape), axis=1).astype(np.float64)
+        octant = np.tile(np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], np.float64),
+                         (len(cells), 1))
+        x = np.ascontiguousarray(self.origin + (ijk + 0.5 * (octant + rng.random((total, 3)))) * self.dx)
         vel = np.zeros((total, 3))
         if u is not None:
             _add_from_grid(x, vel, u, v, w, self.origin[0], self.origin[1], self.origin[2], 1.0 / self.dx)
@@ -305,7 +302,7 @@ class FlipParticles:
         is negative, at the grid's velocity."""
         phi = np.ascontiguousarray(phi, np.float64)
         cells = np.flatnonzero(phi.reshape(-1) < 0.5 * np.sqrt(3.0) * self.dx)
-        x, vel = self._place(cells, np.full(len(cells), PER_CELL, np.int64), u, v, w, stratified=True)
+        x, vel = self._place(cells, u, v, w)
         inside = sample_cell(phi, self.origin, self.dx, x) < 0.0
         self.positions, self.velocities = x[inside], vel[inside]
         self._binned = False

@@ -217,3 +217,26 @@ def test_no_particle_ends_inside_a_collider():
     ijk = (ws.flip.positions / s.dx).astype(np.int64)
     assert not solid[ijk[:, 0], ijk[:, 1], ijk[:, 2]].any()
     assert (ws.flip.positions[:, 0] > 0.22).any()  # and some got past it
+
+
+@pytest.mark.xfail(strict=True, reason="open: FLIP's surface reads a sheet 19 % and a drop 11 % high as they spread "
+                   "into a layer about 2 cells deep (films and splashes thinner than a cell; the particles "
+                   "themselves are all there)")
+@pytest.mark.parametrize("shape", ["sheet", "drop"])
+def test_a_thin_sheet_and_a_drop_keep_their_volume_with_flip(shape):
+    """tests/water/test_volume.py's sheet and drop (1 cm cells, control off) with FLIP: within 2 %."""
+    s = WaterSettings(domain_min=(0, 0, 0), domain_max=(0.12, 0.2, 0.12), dx=0.01, volume_gain=0.0, seed=3,
+                      surface="flip")
+    if shape == "sheet":
+        ws = WaterSolver.from_shapes(s, boxes=[((0.02, 0.1, 0.0), (0.1, 0.13, 0.12))])
+    else:
+        ws = WaterSolver.from_shapes(s, spheres=[((0.06, 0.14, 0.06), 0.04)])
+    ratios, t = [], 0.0
+    for k in range(1, 21):
+        while t < 0.025 * k - 1e-12:
+            dt = min(ws.max_dt(), 0.025 * k - t)
+            ws.step(dt)
+            t += dt
+        st = ws.last_stats()
+        ratios.append(st["water_volume"] / st["volume_target"])
+    assert np.abs(np.array(ratios) - 1.0).max() <= 0.02
