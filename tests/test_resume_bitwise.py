@@ -123,11 +123,11 @@ checkpoint_every = 2
 """
 
 
-@pytest.mark.parametrize("collider", [False, True])
-def test_resume_is_bit_identical_with_the_water_solver_and_bubbles_riding_it(tmp_path, collider):
+@pytest.mark.parametrize("collider,surface", [(False, "pls"), (True, "pls"), (True, "flip")])
+def test_resume_is_bit_identical_with_the_water_solver_and_bubbles_riding_it(tmp_path, collider, surface):
     from .conftest import write_shot
 
-    text = WATER_SHOT
+    text = WATER_SHOT.replace("[water]\n", f'[water]\nsurface = "{surface}"\n', 1)
     if collider:  # a block in the flow's way: solid to the water, and the bubbles slide along it
         import trimesh
 
@@ -142,6 +142,7 @@ def test_resume_is_bit_identical_with_the_water_solver_and_bubbles_riding_it(tmp
     a, b = final_state(tmp_path / "a"), final_state(tmp_path / "b")
     assert a.water and set(a.water) == set(b.water)
     assert ("solid" in a.water) == collider
+    assert ("flip_positions" in a.water) == (surface == "flip")
     assert a.water["volume_integral"] != 0.0  # the volume control acted, and its state is in the checkpoint
     for k in a.water:
         assert np.array_equal(a.water[k], b.water[k]), k
