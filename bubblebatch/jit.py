@@ -45,6 +45,21 @@ numba.config.reload_config()
 
 _OPTIONS = dict(cache=True, fastmath=False, nogil=True, error_model="numpy")
 
+# Every dispatcher :func:`kernel` made, by "<module>:<qualified name>" (serial builds end in "_serial"):
+# bubblebatch.warmup finds a recorded kernel here to compile it ahead of a run.
+REGISTRY: dict[str, numba.core.registry.CPUDispatcher] = {}
+
+
+def kernel_key(dispatcher) -> str:
+    """The registry's name of a Numba dispatcher: "<module>:<qualified name>" of its Python function."""
+    f = dispatcher.py_func
+    return f"{f.__module__}:{f.__qualname__}"
+
+
+def _registered(dispatcher):
+    REGISTRY[kernel_key(dispatcher)] = dispatcher
+    return dispatcher
+
 
 # Below this many items (the length of a kernel's first argument) a parallel="auto" kernel runs its
 # serial build: waking worker threads costs more than a small loop, and much more on a busy machine.
@@ -83,11 +98,11 @@ def kernel(fn=None, *, parallel: bool | str = False, inline: bool = False):
 
     def wrap(f):
         if inline:
-            return numba.njit(inline="always", **_OPTIONS)(f)
+            return _registered(numba.njit(inline="always", **_OPTIONS)(f))
         if parallel != "auto":
-            return numba.njit(parallel=bool(parallel), **_OPTIONS)(f)
-        serial = numba.njit(parallel=False, **_OPTIONS)(_renamed(f, "_serial"))
-        threaded = numba.njit(parallel=True, **_OPTIONS)(f)
+            return _registered(numba.njit(parallel=bool(parallel), **_OPTIONS)(f))
+        serial = _registered(numba.njit(parallel=False, **_OPTIONS)(_renamed(f, "_serial")))
+        threaded = _registered(numba.njit(parallel=True, **_OPTIONS)(f))
 
         def dispatch(*args, parallel=None):
             if parallel is None:

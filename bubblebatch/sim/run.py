@@ -28,6 +28,7 @@ from ..model.state import Clock, SimState, next_substep
 from ..bubbles.emit import new_emitter_states
 from .outputs import FrameWriter
 from .plan import build_stages, stage_plan
+from ..warmup import warm_for_shot
 from .guard import FrameDiverged, SubstepGuard
 from .progress import Progress
 
@@ -100,6 +101,7 @@ class Simulation:
         self.run_dir = Path(run_dir)
         self.plan = stage_plan(self.cfg)
         self.guard = SubstepGuard(self.cfg["solver"], self.cfg["bubbles"]["min_particles"])
+        warm_for_shot(self.cfg, self.plan)  # kernels Numba's cache lacks, compiled in parallel processes
         self._build(state)
         self.good = good if good is not None else self._snapshot()  # the last good frame, kept in memory
         self.progress = progress or Progress(enabled=False)

@@ -1,0 +1,112 @@
+"""Compiling ahead of a run (bubblebatch.warmup): the manifest names the package's kernels, a shot picks
+the closest shipped shots' kernels, groups never split a kernel's argument types, and a group compiled
+in another process is what a later process loads from Numba's cache."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bubblebatch import warmup
+from bubblebatch.shot.load import load_shot
+
+ROOT = Path(__file__).resolve().parents[1]
+SHOTS = sorted((ROOT / "shots").glob("*.toml"))
+
+
+def test_types_round_trip_through_json():
+    import numba
+    from numba.core import types
+
+    for t in (types.float64, types.int64, types.boolean, types.float32, types.int32,
+              types.float64[:, :, ::1], types.int64[:], types.Array(types.float32, 2, "A", readonly=True)):
+        code = warmup.encode_type(t)
+        assert warmup.decode_type(json.loads(json.dumps(code))) == t
+    with pytest.raises(TypeError):
+        warmup.encode_type(types.UniTuple(types.int64, 3))
+    assert numba.typeof(True) == warmup.decode_type("bool")
+
+
+def test_manifest_names_the_packages_kernels_and_the_shipped_shots():
+    import numba
+
+    m = warmup.load_manifest()
+    assert m["numba"] == numba.__version__, "record again: scripts/record_kernels.py"
+    assert m["kernels"], "record again: scripts/record_kernels.py"
+    for e in m["kernels"]:
+        d = warmup.dispatcher(e["kernel"])
+        assert d is not None, f"{e['kernel']} is no longer a kernel: run scripts/record_kernels.py"
+        assert len(tuple(warmup.decode_type(c) for c in e["signature"])) == d.py_func.__code__.co_argcount
+    for shot in SHOTS:
+        assert m["shots"][shot.stem] == warmup.shot_features(load_shot(shot, []).cfg), \
+            f"{shot.name} changed its features: run scripts/record_kernels.py"
+
+
+def test_a_shot_takes_the_closest_shipped_shots_kernels():
+    m = warmup.load_manifest()
+    cfg = load_shot(ROOT / "shots" / "dam_break.toml", []).cfg
+    picked = {(e["kernel"], json.dumps(e["signature"])) for e in warmup.needed(m, warmup.shot_features(cfg))}
+    own = {(e["kernel"], json.dumps(e["signature"])) for e in m["kernels"] if "dam_break" in e["shots"]}
+    assert picked == own  # slosh's features are a strict subset of the dam break's: its serial builds stay out
+    bubbles_only = warmup.needed(m, ["bubbles", "buoyancy", "drag", "pressure", "shape"])
+    assert bubbles_only and not any(e["kernel"].startswith("bubblebatch.water.") for e in bubbles_only)
+    assert warmup.needed(m, []) == []
+
+
+def _entry(name, seconds, callees=(), sig=("float64",)):
+    return dict(kernel=name, signature=list(sig), seconds=seconds, callees=[list(c) for c in callees])
+
+
+def test_groups_keep_a_kernels_argument_types_together_and_balance_the_rest():
+    h1, h2 = ("m:helper", ["float64"]), ("m:helper", ["int64"])
+    entries = [_entry("m:a", 5.0, [h1]), _entry("m:b", 5.0, [h2]), _entry("m:c", 4.0, [h1]),
+               _entry("m:d", 6.0), _entry("m:e", 4.0), _entry("m:f", 1.0, [("m:other", ["float64"])]),
+               _entry("m:g", 1.0, [("m:other", ["float64"])])]
+    parts = warmup.groups(entries, 2)
+    where = {e["kernel"]: i for i, g in enumerate(parts) for e in g}
+    assert where["m:a"] == where["m:b"] == where["m:c"]  # helper compiled with two argument types
+    assert sorted(sum(e["seconds"] for e in g) for g in parts) == [12.0, 14.0]
+    assert warmup.groups(entries, 2) == parts
+    assert len(warmup.groups(entries, 8)) == 5  # one unit of three, four alone
+    assert [len(g) for g in warmup.groups(entries, 1)] == [7]
+
+
+CHILD = r"""
+import json, sys
+from bubblebatch import warmup
+entries = json.loads(sys.argv[1])
+if sys.argv[2] == "warm":
+    print(json.dumps(warmup.warm(entries, 2, min_seconds=0.0)[0]))
+else:
+    out = []
+    for e in entries:
+        d = warmup.dispatcher(e["kernel"])
+        cached = warmup.is_cached(e)
+        d.compile(tuple(warmup.decode_type(c) for c in e["signature"]))
+        out.append([cached, sum(d.stats.cache_hits.values()), sum(d.stats.cache_misses.values())])
+    print(json.dumps(out))
+"""
+
+
+def test_kernels_compiled_ahead_in_other_processes_load_from_the_cache(tmp_path):
+    m = warmup.load_manifest()
+    cheap = sorted((e for e in m["kernels"] if e["kernel"].startswith("bubblebatch.water.cg_vectors:")),
+                   key=lambda e: e["seconds"])[:4]
+    assert len(cheap) == 4
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+
+    def child(mode):
+        out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(cheap), mode], env=env, check=True,
+                             stdout=subprocess.PIPE, cwd=ROOT)
+        return json.loads(out.stdout.decode().strip().splitlines()[-1])
+
+    before = child("check")  # a first process compiles them itself: misses, then cached
+    assert all(c == [False, 0, 1] for c in before)
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba2")
+    assert child("warm") == 4  # two other processes compile them ...
+    assert all(c == [True, 1, 0] for c in child("check"))  # ... and this one only loads them
