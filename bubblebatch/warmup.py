@@ -102,12 +102,10 @@ def recording():
 
 
 # -- what a shot needs -----------------------------------------------------------------------------------
-def shot_features(cfg: dict, plan=None) -> list[str]:
-    """The parts of a shot that choose kernels: the stages and force terms its plan runs, and, where the
-    water is solved, its surface and advection methods; colliders and water meshes wherever present."""
-    from .sim.plan import stage_plan
-
-    plan = stage_plan(cfg) if plan is None else plan
+def shot_features(cfg: dict, plan) -> list[str]:
+    """The parts of a shot that choose kernels: the stages and force terms its plan (a list of
+    sim.plan.PlanEntry) runs, and, where the water is solved, its surface and advection methods;
+    colliders and water meshes wherever present."""
     feats = {e.stage for e in plan if e.runs}
     w = cfg["water"]
     if "water" in feats:
@@ -243,8 +241,8 @@ def warm(entries: list[dict], workers: int, min_seconds: float = MIN_SECONDS) ->
     return len(todo), time.perf_counter() - t0
 
 
-def warm_for_shot(cfg: dict, plan=None, workers: int | None = None) -> tuple[int, float]:
-    """Compile ahead what ``cfg``'s plan needs and the cache lacks, in as many processes as Numba has
+def warm_for_shot(cfg: dict, plan, workers: int | None = None) -> tuple[int, float]:
+    """Compile ahead what ``cfg``'s ``plan`` needs and the cache lacks, in as many processes as Numba has
     threads (none with one thread, or with ``BUBBLEBATCH_WARMUP=off``)."""
     if os.environ.get("BUBBLEBATCH_WARMUP", "on").lower() in ("off", "0", "no", "false"):
         return 0, 0.0

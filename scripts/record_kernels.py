@@ -25,13 +25,14 @@ ROOT = Path(__file__).resolve().parents[1]
 CHILD = r"""
 import json, sys
 from bubblebatch.shot.load import load_shot, toml_string
+from bubblebatch.sim.plan import stage_plan
 from bubblebatch.sim.session import start_run
 from bubblebatch.warmup import recording, shot_features
 shot_file, out, frames = sys.argv[1], sys.argv[2], int(sys.argv[3])
 shot = load_shot(shot_file, [f"shot.frame_end={frames}", f"output.dir={toml_string(out)}"])
 with recording() as entries:
     start_run(shot, overwrite=True)
-json.dump({"features": shot_features(shot.cfg), "entries": entries}, sys.stdout)
+json.dump({"features": shot_features(shot.cfg, stage_plan(shot.cfg)), "entries": entries}, sys.stdout)
 """
 
 

@@ -21,6 +21,7 @@ PACKAGE = Path(bubblebatch.__file__).resolve().parent
 LAYERS: list[tuple[str, set[str]]] = [
     ("errors and exit codes", {"bubblebatch", "errors"}),
     ("compiled kernels' options", {"jit"}),
+    ("compiling ahead: the shipped shots' recorded kernels", {"warmup"}),
     ("shapes: signed distances of spheres, boxes, meshes; the eikonal update", {"geometry"}),
     ("the model: state, particles, stage protocol, water field, colliders", {"model"}),
     ("shot files: schema, loading, validation", {"shot"}),

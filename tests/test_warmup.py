@@ -14,9 +14,14 @@ import pytest
 
 from bubblebatch import warmup
 from bubblebatch.shot.load import load_shot
+from bubblebatch.sim.plan import stage_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 SHOTS = sorted((ROOT / "shots").glob("*.toml"))
+
+
+def features(cfg):
+    return warmup.shot_features(cfg, stage_plan(cfg))
 
 
 def test_types_round_trip_through_json():
@@ -43,14 +48,14 @@ def test_manifest_names_the_packages_kernels_and_the_shipped_shots():
         assert d is not None, f"{e['kernel']} is no longer a kernel: run scripts/record_kernels.py"
         assert len(tuple(warmup.decode_type(c) for c in e["signature"])) == d.py_func.__code__.co_argcount
     for shot in SHOTS:
-        assert m["shots"][shot.stem] == warmup.shot_features(load_shot(shot, []).cfg), \
+        assert m["shots"][shot.stem] == features(load_shot(shot, []).cfg), \
             f"{shot.name} changed its features: run scripts/record_kernels.py"
 
 
 def test_a_shot_takes_the_closest_shipped_shots_kernels():
     m = warmup.load_manifest()
     cfg = load_shot(ROOT / "shots" / "dam_break.toml", []).cfg
-    picked = {(e["kernel"], json.dumps(e["signature"])) for e in warmup.needed(m, warmup.shot_features(cfg))}
+    picked = {(e["kernel"], json.dumps(e["signature"])) for e in warmup.needed(m, features(cfg))}
     own = {(e["kernel"], json.dumps(e["signature"])) for e in m["kernels"] if "dam_break" in e["shots"]}
     assert picked == own  # slosh's features are a strict subset of the dam break's: its serial builds stay out
     bubbles_only = warmup.needed(m, ["bubbles", "buoyancy", "drag", "pressure", "shape"])
