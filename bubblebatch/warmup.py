@@ -213,10 +213,25 @@ def compile_entries(entries: list[dict]) -> int:
     return done
 
 
+def enabled() -> bool:
+    """False when ``BUBBLEBATCH_WARMUP`` is off, 0, no or false."""
+    return os.environ.get("BUBBLEBATCH_WARMUP", "on").lower() not in ("off", "0", "no", "false")
+
+
+def warm_for_variants(cfgs: list[dict], plans: list, workers: int) -> tuple[int, float]:
+    """:func:`warm` for several shots at once (a wedge's variants), each entry once."""
+    manifest = load_manifest()
+    entries: dict[tuple, dict] = {}
+    for cfg, plan in zip(cfgs, plans):
+        for e in needed(manifest, shot_features(cfg, plan)):
+            entries.setdefault((e["kernel"], json.dumps(e["signature"])), e)
+    return warm(list(entries.values()), workers)
+
+
 def warm(entries: list[dict], workers: int, min_seconds: float = MIN_SECONDS) -> tuple[int, float]:
     """Compile the uncached ``entries`` in ``workers`` processes, unless their recorded compile time is
     under ``min_seconds``; returns (entries compiled, seconds)."""
-    if workers < 2:
+    if workers < 2 or not enabled():
         return 0, 0.0
     todo = [e for e in entries if not is_cached(e)]
     if sum(e["seconds"] for e in todo) < min_seconds:
@@ -244,7 +259,7 @@ def warm(entries: list[dict], workers: int, min_seconds: float = MIN_SECONDS) ->
 def warm_for_shot(cfg: dict, plan, workers: int | None = None) -> tuple[int, float]:
     """Compile ahead what ``cfg``'s ``plan`` needs and the cache lacks, in as many processes as Numba has
     threads (none with one thread, or with ``BUBBLEBATCH_WARMUP=off``)."""
-    if os.environ.get("BUBBLEBATCH_WARMUP", "on").lower() in ("off", "0", "no", "false"):
+    if not enabled():
         return 0, 0.0
     if workers is None:
         import numba

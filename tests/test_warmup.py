@@ -115,3 +115,16 @@ def test_kernels_compiled_ahead_in_other_processes_load_from_the_cache(tmp_path)
     env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba2")
     assert child("warm") == 4  # two other processes compile them ...
     assert all(c == [True, 1, 0] for c in child("check"))  # ... and this one only loads them
+
+
+def test_a_wedge_compiles_each_kernel_of_its_variants_once(monkeypatch):
+    seen = {}
+    monkeypatch.setattr(warmup, "warm", lambda entries, workers: seen.setdefault("entries", entries) and (0, 0.0))
+    demo = [load_shot(ROOT / "shots" / "demo.toml", [f"bubbles.cohesion={c}"]).cfg for c in (0.5, 1.5)]
+    dam = load_shot(ROOT / "shots" / "dam_break.toml", []).cfg
+    cfgs = demo + [dam]
+    warmup.warm_for_variants(cfgs, [stage_plan(c) for c in cfgs], 2)
+    keys = [(e["kernel"], json.dumps(e["signature"])) for e in seen["entries"]]
+    m = warmup.load_manifest()
+    want = {(e["kernel"], json.dumps(e["signature"])) for c in (demo[0], dam) for e in warmup.needed(m, features(c))}
+    assert len(keys) == len(set(keys)) and set(keys) == want

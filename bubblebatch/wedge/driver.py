@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import uuid
 
 from ..fanout import cluster_client, dashboard_line
@@ -54,6 +55,11 @@ def run_wedge(plan: WedgePlan, *, workers: int = 1, scheduler: str | None = None
     from distributed import wait
 
     own = client is None
+    if own and scheduler is None:  # workers on this machine: compile once, in parallel, before they start
+        from ..sim.plan import stage_plan
+        from ..warmup import warm_for_variants
+
+        warm_for_variants([v.shot.cfg for v in todo], [stage_plan(v.shot.cfg) for v in todo], os.cpu_count() or 1)
     ctx = cluster_client(min(workers, len(todo)) if scheduler is None else None, scheduler) if own \
         else contextlib.nullcontext(client)
     with ctx as c:
