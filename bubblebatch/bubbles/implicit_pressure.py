@@ -182,6 +182,46 @@ def block_preconditioner(e, coef, offsets, mass_op, dt2):
     return out
 
 
+@kernel
+def precondition_dot(blocks, r, z):
+    """z_i = B_i r_i for the 3x3 blocks B (n, 3, 3) into ``z`` (n, 3); returns sum_i r_i . z_i."""
+    s = 0.0
+    for i in range(r.shape[0]):
+        r0, r1, r2 = r[i, 0], r[i, 1], r[i, 2]
+        z0 = blocks[i, 0, 0] * r0 + blocks[i, 0, 1] * r1 + blocks[i, 0, 2] * r2
+        z1 = blocks[i, 1, 0] * r0 + blocks[i, 1, 1] * r1 + blocks[i, 1, 2] * r2
+        z2 = blocks[i, 2, 0] * r0 + blocks[i, 2, 1] * r1 + blocks[i, 2, 2] * r2
+        z[i, 0], z[i, 1], z[i, 2] = z0, z1, z2
+        s += r0 * z0 + r1 * z1 + r2 * z2
+    return s
+
+
+@kernel
+def dot_rows(a, b):
+    """sum_i a_i . b_i of two (n, 3) arrays, in row order."""
+    s = 0.0
+    for i in range(a.shape[0]):
+        s += a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2]
+    return s
+
+
+@kernel
+def cg_update(dv, r, p, ap, alpha):
+    """One conjugate-gradient update in place: dv += alpha p, r -= alpha A p (all (n, 3))."""
+    for i in range(dv.shape[0]):
+        for k in range(3):
+            dv[i, k] += alpha * p[i, k]
+            r[i, k] -= alpha * ap[i, k]
+
+
+@kernel
+def cg_direction(p, z, beta):
+    """The next search direction in place: p = z + beta p."""
+    for i in range(p.shape[0]):
+        for k in range(3):
+            p[i, k] = z[i, k] + beta * p[i, k]
+
+
 class InternalJacobian:
     """u -> J u (``jacobian_product``) of one substep's pair stiffness (``pair_forces_and_stiffness``)."""
 
@@ -226,18 +266,15 @@ def velocity_change(jac, dv0: np.ndarray, inertia: np.ndarray, v: np.ndarray, dt
     mass_op = m if ms is None else m + ms  # M (1 + s)
     blocks = jac.preconditioner(mass_op[:, 0], dt)
 
-    def precondition(res):
-        return np.einsum("nij,nj->ni", blocks, res)
-
     def apply(u):  # (M + s M Q - dt^2 J) u
         out = m * u - dt * dt * jac(u)
         return out if ms is None else out + ms * springs.affine(u)
 
-    dv = dv0
+    dv = np.array(dv0, dtype=np.float64, order="C")
     r = dt * dt * jac(v + dv0)
-    z = precondition(r)
+    z = np.empty_like(r)
+    rz = precondition_dot(blocks, r, z)
     p = z.copy()
-    rz = float(np.einsum("ij,ij->", r, z))
     norm0 = math.sqrt(max(rz, 1e-300))
     it = 0
     while True:
@@ -245,15 +282,13 @@ def velocity_change(jac, dv0: np.ndarray, inertia: np.ndarray, v: np.ndarray, dt
         if residual <= tolerance or it >= max_iterations:
             break
         ap = apply(p)
-        pap = float(np.einsum("ij,ij->", p, ap))
+        pap = dot_rows(p, ap)
         if pap <= 0.0:  # the operator is positive definite; this is round-off
             break
         alpha = rz / pap
-        dv = dv + alpha * p
-        r = r - alpha * ap
-        z = precondition(r)
-        rz_new = float(np.einsum("ij,ij->", r, z))
-        p = z + (rz_new / rz) * p
+        cg_update(dv, r, p, ap, alpha)
+        rz_new = precondition_dot(blocks, r, z)
+        cg_direction(p, z, rz_new / rz)
         rz = rz_new
         it += 1
     return dv, Solve(it, residual)
