@@ -201,3 +201,20 @@ def test_a_point_emitter_waits_for_room_instead_of_overlapping_air():
     second = e.emit(es, 1, time=0.0, r_max=5e-4, min_particles=27, next_pid=len(first), next_bubble=1,
                     occupied=first.x, occupied_radius=first.radius)
     assert len(second) == 0 and es.accumulator == 1  # still owed
+
+
+def test_bubble_moments_are_volume_weighted_sums_in_particle_order():
+    """The compiled sums equal NumPy's bincount (which sums in particle order) bit for bit; an empty
+    component has zero volume and count and a zero centre."""
+    rng = np.random.default_rng(3)
+    n, nc = 5000, 90
+    comp = rng.integers(0, nc - 1, n)  # component nc-1 stays empty
+    x, v, vol = rng.random((n, 3)), rng.normal(size=(n, 3)), rng.random(n) * 1e-9
+    m = clusters.moments(comp, nc, x, v, vol)
+    ref_vol = np.bincount(comp, weights=vol, minlength=nc)
+    safe = np.where(ref_vol > 0, ref_vol, 1.0)[:, None]
+    for got, field in ((m.centre, x), (m.velocity, v)):
+        ref = np.stack([np.bincount(comp, weights=vol * field[:, a], minlength=nc) for a in range(3)], 1) / safe
+        assert np.array_equal(got, ref)
+    assert np.array_equal(m.volume, ref_vol) and np.array_equal(m.count, np.bincount(comp, minlength=nc))
+    assert m.volume[-1] == 0 and m.count[-1] == 0 and not m.centre[-1].any()

@@ -110,13 +110,33 @@ class BubbleMoments:
     count: np.ndarray    # (nc,) particles per bubble
 
 
+@kernel
+def _moment_sums(comp, nc, x, v, volume):
+    """Per component: sum V, sum V x, sum V v and the particle count, summed in particle order."""
+    vol = np.zeros(nc)
+    vx = np.zeros((nc, 3))
+    vv = np.zeros((nc, 3))
+    count = np.zeros(nc, np.int64)
+    for i in range(comp.shape[0]):
+        c = comp[i]
+        w = volume[i]
+        vol[c] += w
+        count[c] += 1
+        for a in range(3):
+            vx[c, a] += w * x[i, a]
+            vv[c, a] += w * v[i, a]
+    return vol, vx, vv, count
+
+
 def moments(comp: np.ndarray, nc: int, x: np.ndarray, v: np.ndarray, volume: np.ndarray) -> BubbleMoments:
-    """Per-bubble volume, centre and velocity (bincount sums in particle order: deterministic)."""
-    vol = np.bincount(comp, weights=volume, minlength=nc)
-    safe = np.where(vol > 0, vol, 1.0)
-    centre = np.stack([np.bincount(comp, weights=volume * x[:, a], minlength=nc) for a in range(3)], 1) / safe[:, None]
-    vel = np.stack([np.bincount(comp, weights=volume * v[:, a], minlength=nc) for a in range(3)], 1) / safe[:, None]
-    return BubbleMoments(vol, centre, vel, np.bincount(comp, minlength=nc))
+    """Per-bubble volume, centre and velocity (sums in particle order: deterministic, the bits of
+    np.bincount's)."""
+    vol, vx, vv, count = _moment_sums(np.ascontiguousarray(comp, dtype=np.int64), int(nc),
+                                      np.ascontiguousarray(x, dtype=np.float64),
+                                      np.ascontiguousarray(v, dtype=np.float64),
+                                      np.ascontiguousarray(volume, dtype=np.float64))
+    safe = np.where(vol > 0, vol, 1.0)[:, None]
+    return BubbleMoments(vol, vx / safe, vv / safe, count)
 
 
 def principal_axes(comp: np.ndarray, nc: int, x: np.ndarray, volume: np.ndarray, centre: np.ndarray):
