@@ -64,45 +64,73 @@ def _build_table(x, inv_cell, mask):
 
 
 @kernel(parallel="auto")
-def _query(x, support, cells, order, start, mask, xs, hs, cs, buffer, counts, mass, rho):
+def _query(x, support, start, mask, order, xs, hs, cs, buffer, counts, mass, rho):
     """Fill row i of ``buffer`` (capacity buffer.shape[1]) with i's neighbours; counts[i] is their number,
     which may exceed the capacity (the caller then retries with a larger buffer).
     xs, hs, cs: positions, supports and cells in bucket order, so a bucket is read contiguously.
-    With ``mass`` of length n, rho[i] = m_i W(0, H_i) + sum over the row of m_j W(r_ij, H_i)."""
+    With ``mass`` of length n, rho[i] = m_i W(0, H_i) + sum over the row of m_j W(r_ij, H_i).
+    A cell at a time: the candidates in the 27 cells around it (cells in z, y, x order, each bucket's
+    particles in bucket order) are gathered once and tested for each of the cell's particles, so every
+    particle's row has a fixed order. Parallel over buckets (a hash collision puts several cells in one;
+    they are taken in turn); each particle writes only its own row.
+    """
     n = x.shape[0]
     cap = buffer.shape[1]
     with_density = mass.shape[0] == n
-    for i in prange(n):
-        k = 0
-        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
-        hi = support[i]
-        acc = mass[i] * cubic_w(0.0, hi) if with_density else 0.0
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                for dx in range(-1, 2):
-                    cx = cells[i, 0] + dx
-                    cy = cells[i, 1] + dy
-                    cz = cells[i, 2] + dz
-                    b = _bucket_of(cx, cy, cz, mask)
-                    for s in range(start[b], start[b + 1]):
-                        if cs[s, 0] != cx or cs[s, 1] != cy or cs[s, 2] != cz:
+    nb = start.shape[0] - 1
+    for b in prange(nb):
+        for lead in range(start[b], start[b + 1]):
+            cx0, cy0, cz0 = cs[lead, 0], cs[lead, 1], cs[lead, 2]
+            first = True  # is ``lead`` the first of its cell in this bucket?
+            for s in range(start[b], lead):
+                if cs[s, 0] == cx0 and cs[s, 1] == cy0 and cs[s, 2] == cz0:
+                    first = False
+                    break
+            if not first:
+                continue
+            total = 0
+            for dz in range(-1, 2):
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        bb = _bucket_of(cx0 + dx, cy0 + dy, cz0 + dz, mask)
+                        total += start[bb + 1] - start[bb]
+            cand = np.empty(total, np.int64)
+            m = 0
+            for dz in range(-1, 2):
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        cx, cy, cz = cx0 + dx, cy0 + dy, cz0 + dz
+                        bb = _bucket_of(cx, cy, cz, mask)
+                        for s in range(start[bb], start[bb + 1]):
+                            if cs[s, 0] == cx and cs[s, 1] == cy and cs[s, 2] == cz:
+                                cand[m] = s
+                                m += 1
+            for t in range(lead, start[b + 1]):
+                if cs[t, 0] != cx0 or cs[t, 1] != cy0 or cs[t, 2] != cz0:
+                    continue
+                i = order[t]
+                k = 0
+                xi0, xi1, xi2 = xs[t, 0], xs[t, 1], xs[t, 2]
+                hi = hs[t]
+                acc = mass[i] * cubic_w(0.0, hi) if with_density else 0.0
+                for c in range(m):
+                    s = cand[c]
+                    d0 = xs[s, 0] - xi0
+                    d1 = xs[s, 1] - xi1
+                    d2 = xs[s, 2] - xi2
+                    h = max(hi, hs[s])
+                    if d0 * d0 + d1 * d1 + d2 * d2 < h * h:
+                        j = order[s]
+                        if j == i:
                             continue
-                        d0 = xs[s, 0] - xi0
-                        d1 = xs[s, 1] - xi1
-                        d2 = xs[s, 2] - xi2
-                        h = max(hi, hs[s])
-                        if d0 * d0 + d1 * d1 + d2 * d2 < h * h:
-                            j = order[s]
-                            if j == i:
-                                continue
-                            if k < cap:
-                                buffer[i, k] = j
-                            k += 1
-                            if with_density:
-                                acc += mass[j] * cubic_w(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), hi)
-        counts[i] = k
-        if with_density:
-            rho[i] = acc
+                        if k < cap:
+                            buffer[i, k] = j
+                        k += 1
+                        if with_density:
+                            acc += mass[j] * cubic_w(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), hi)
+                counts[i] = k
+                if with_density:
+                    rho[i] = acc
 
 
 @kernel(parallel="auto")
@@ -140,10 +168,10 @@ def find_neighbours(x: np.ndarray, support: np.ndarray, capacity: int = DEFAULT_
     buffer = np.empty((n, capacity), np.int64)
     m = np.zeros(0) if mass is None else np.ascontiguousarray(mass, float)
     rho = np.empty(len(m))
-    _query(x, support, cells, order, start, table - 1, xs, hs, cs, buffer, counts, m, rho)
+    _query(x, support, start, table - 1, order, xs, hs, cs, buffer, counts, m, rho)
     if counts.max() > capacity:
         buffer = np.empty((n, int(counts.max())), np.int64)
-        _query(x, support, cells, order, start, table - 1, xs, hs, cs, buffer, counts, m, rho)
+        _query(x, support, start, table - 1, order, xs, hs, cs, buffer, counts, m, rho)
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     indices = np.empty(offsets[-1], np.int64)
