@@ -35,7 +35,7 @@ from scipy.ndimage import uniform_filter
 
 from bubblebatch.jit import kernel
 
-from .pls import _advect_particles, _key_from
+from .pls import _key_from, advect_in_box
 from .redistancing import redistance
 from .sampling import sample_cell, velocity_at
 
@@ -268,14 +268,6 @@ class FlipParticles:
     def __len__(self) -> int:
         return len(self.positions)
 
-    @property
-    def _lo(self) -> np.ndarray:
-        return self.origin.copy()
-
-    @property
-    def _hi(self) -> np.ndarray:
-        return self.origin + np.array(self.shape) * self.dx
-
     def _rng(self) -> np.random.Generator:
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(k) for k in self.key] + [self.events])))
         self.events += 1
@@ -325,17 +317,15 @@ class FlipParticles:
         if len(self) == 0:
             return 0.0
         before = self.positions.copy() if solid is not None else None
-        top = -1 if outflow_axis is None else int(outflow_axis)
-        on_top = _advect_particles(self.positions, u, v, w, self.origin[0], self.origin[1], self.origin[2],
-                                   1.0 / self.dx, float(dt), self._lo, self._hi, np.int64(top))
+        top = advect_in_box(self.positions, u, v, w, self.origin, self.shape, self.dx, dt, outflow_axis)
         self._binned = False
         if before is not None:
             ijk = np.clip(((self.positions - self.origin) / self.dx).astype(np.int64), 0, np.array(self.shape) - 1)
             stuck = solid[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
             self.positions[stuck] = before[stuck]
         gone = 0
-        if on_top:
-            keep = self.positions[:, top] < self._hi[top]
+        if top is not None:
+            keep = self.positions[:, outflow_axis] < top
             gone = len(self) - int(keep.sum())
             self.positions, self.velocities = self.positions[keep], self.velocities[keep]
         return gone * self.dx**3 / PER_CELL

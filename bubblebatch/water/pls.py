@@ -310,6 +310,22 @@ def _key_from(seed) -> np.ndarray:
     return np.random.SeedSequence([int(i) for i in ints]).generate_state(2, dtype=np.uint64)
 
 
+def advect_in_box(x, u, v, w, origin, shape, dx: float, dt: float, outflow_axis: int | None) -> float | None:
+    """Move the particle positions ``x`` (n, 3), m, in place through the MAC velocity (m/s) over ``dt``
+    (``_advect_particles``), inside the grid's box (``origin``, ``shape`` cells of ``dx``). Returns None,
+    or, when some reached the top of the box along ``outflow_axis``, that top's coordinate (m): the
+    particles at it leave."""
+    lo = np.asarray(origin, dtype=np.float64).copy()
+    hi = lo + np.array(shape) * dx
+    top = -1 if outflow_axis is None else int(outflow_axis)
+    on_top = _advect_particles(
+        x, np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64),
+        np.ascontiguousarray(w, dtype=np.float64), lo[0], lo[1], lo[2], 1.0 / dx, float(dt), lo, hi,
+        np.int64(top),
+    )  # fmt: skip
+    return float(hi[top]) if on_top else None
+
+
 class ParticleLevelSet:
     """Marker particles of the water surface: positions (n, 3) m, radii (n,) m, signs (n,) int8.
 
@@ -435,14 +451,9 @@ class ParticleLevelSet:
         """
         if len(self) == 0:
             return
-        top = -1 if outflow_axis is None else int(outflow_axis)
-        on_top = _advect_particles(
-            self.positions, np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64),
-            np.ascontiguousarray(w, dtype=np.float64), self.origin[0], self.origin[1], self.origin[2],
-            1.0 / self.dx, float(dt), self._lo, self._hi, np.int64(top),
-        )  # fmt: skip
-        if on_top:
-            keep = self.positions[:, top] < self._hi[top]
+        top = advect_in_box(self.positions, u, v, w, self.origin, self.shape, self.dx, dt, outflow_axis)
+        if top is not None:
+            keep = self.positions[:, outflow_axis] < top
             self.positions = _kept_then(self.positions, keep)
             self.radii = self.radii[keep]
             self.signs = self.signs[keep]
