@@ -12,6 +12,7 @@ from bubblebatch.jit import set_threads
 from bubblebatch.water import flip
 from bubblebatch.water.levelset import initial_phi, sphere_sdf, water_volume
 from bubblebatch.water.solver import WaterSettings, WaterSolver
+from tests.water.frames import frame_stats
 
 
 def _particles(shape=(6, 5, 4), dx=0.1, n=300, seed=0):
@@ -144,14 +145,7 @@ def test_water_at_rest_stays_at_rest_and_keeps_its_volume():
 def _dam(dx, seconds, **kw):
     s = WaterSettings(domain_min=(0, 0, 0), domain_max=(0.4, 0.5, 0.16), dx=dx, seed=1, surface="flip", **kw)
     ws = WaterSolver.from_shapes(s, boxes=[((0, 0, 0), (0.14, 0.22, 0.16))])
-    frames, t = [], 0.0
-    for f in range(1, int(round(seconds * 24)) + 1):
-        while t < f / 24.0 - 1e-12:
-            dt = min(ws.max_dt(), f / 24.0 - t)
-            ws.step(dt)
-            t += dt
-        st = ws.last_stats()
-        frames.append(st["water_volume"] / st["volume_target"])
+    frames = [st["water_volume"] / st["volume_target"] for st in frame_stats(ws, seconds)]
     return ws, np.array(frames)
 
 

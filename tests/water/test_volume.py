@@ -20,6 +20,7 @@ from bubblebatch.water.grid import divergence
 from bubblebatch.water.levelset import box_sdf, initial_phi, sphere_sdf, water_volume
 from bubblebatch.water.pls import ParticleLevelSet
 from bubblebatch.water.solver import WaterSettings, WaterSolver
+from tests.water.frames import frame_stats
 
 
 def test_volume_of_a_box_against_the_walls_and_of_a_sphere():
@@ -120,16 +121,8 @@ def _dam_break(dx, seconds, open_top=True, **kw):
                       open_top=open_top, seed=1, **kw)
     ws = WaterSolver.from_shapes(s, boxes=[((0, 0, 0), (0.14, 0.22, 0.16))])
     v0 = ws.water_volume()
-    frames = []
-    t = 0.0
-    for f in range(1, int(round(seconds * 24)) + 1):
-        while t < f / 24.0 - 1e-12:
-            dt = min(ws.max_dt(), f / 24.0 - t)
-            ws.step(dt)
-            t += dt
-        st = ws.last_stats()
-        frames.append((st["water_volume"] / v0, st["volume_target"] / v0, st["surface_volume"] / v0))
-    return np.array(frames)
+    return np.array([(st["water_volume"] / v0, st["volume_target"] / v0, st["surface_volume"] / v0)
+                     for st in frame_stats(ws, seconds)])
 
 
 def _worst(frames):
