@@ -38,6 +38,10 @@ log = logging.getLogger(__name__)
 MANIFEST = Path(__file__).with_name("kernels.json")
 # Below this much recorded compile time left to do, the run compiles lazily: starting processes costs ~2 s.
 MIN_SECONDS = 6.0
+# At most this many compile processes, each given at least SECONDS_PER_PROCESS of recorded work: one
+# that compiled half the dam break's kernels peaked at 0.58 GB of memory (LLVM and Numba per process).
+MAX_PROCESSES = 8
+SECONDS_PER_PROCESS = 5.0
 
 
 # -- argument types, as JSON -----------------------------------------------------------------------------
@@ -229,15 +233,17 @@ def warm_for_variants(cfgs: list[dict], plans: list, workers: int) -> tuple[int,
 
 
 def warm(entries: list[dict], workers: int, min_seconds: float = MIN_SECONDS) -> tuple[int, float]:
-    """Compile the uncached ``entries`` in ``workers`` processes, unless their recorded compile time is
-    under ``min_seconds``; returns (entries compiled, seconds)."""
+    """Compile the uncached ``entries`` in up to ``workers`` processes (at most MAX_PROCESSES, each with
+    SECONDS_PER_PROCESS of recorded work or more), unless their recorded compile time is under
+    ``min_seconds``; returns (entries compiled, seconds)."""
     if workers < 2 or not enabled():
         return 0, 0.0
     todo = [e for e in entries if not is_cached(e)]
-    if sum(e["seconds"] for e in todo) < min_seconds:
+    seconds = sum(e["seconds"] for e in todo)
+    if seconds < min_seconds:
         return 0, 0.0
     t0 = time.perf_counter()
-    parts = groups(todo, workers)
+    parts = groups(todo, min(workers, MAX_PROCESSES, max(1, int(seconds / SECONDS_PER_PROCESS))))
     log.info("compiling %d kernels in %d processes ahead of the run (Numba's cache lacks them)",
              len(todo), len(parts))
     with tempfile.TemporaryDirectory(prefix="bubblebatch-warmup-") as tmp:

@@ -113,8 +113,31 @@ def test_kernels_compiled_ahead_in_other_processes_load_from_the_cache(tmp_path)
     before = child("check")  # a first process compiles them itself: misses, then cached
     assert all(c == [False, 0, 1] for c in before)
     env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba2")
-    assert child("warm") == 4  # two other processes compile them ...
-    assert all(c == [True, 1, 0] for c in child("check"))  # ... and this one only loads them
+    assert child("warm") == 4  # a compile process started by this one compiles them ...
+    assert all(c == [True, 1, 0] for c in child("check"))  # ... and a later process only loads them
+
+
+def test_compile_processes_are_capped_by_cores_memory_and_work(monkeypatch):
+    started = []
+
+    class Proc:
+        returncode = 0
+
+        def __init__(self, cmd, **kw):
+            started.append(json.loads(Path(cmd[-1]).read_text()))
+
+        def communicate(self):
+            return b"", b""
+
+    monkeypatch.setattr(warmup.subprocess, "Popen", Proc)
+    monkeypatch.setattr(warmup, "is_cached", lambda e: False)
+    entries = [_entry(f"m:k{i}", 2.0) for i in range(40)]  # 80 s of recorded compile
+    assert warmup.warm(entries, 64)[0] == 40 and len(started) == warmup.MAX_PROCESSES
+    started.clear()
+    assert warmup.warm(entries[:6], 64)[0] == 6 and len(started) == 2  # 12 s: two processes of >= 5 s
+    started.clear()
+    assert warmup.warm(entries[:2], 64) == (0, 0.0) and not started  # 4 s: the run compiles them itself
+    assert warmup.warm(entries, 1) == (0, 0.0) and not started
 
 
 def test_a_wedge_compiles_each_kernel_of_its_variants_once(monkeypatch):
