@@ -74,21 +74,38 @@ def _bin(x, ox, oy, oz, inv_dx, nx, ny, nz, starts, order):
         fill[c] += 1
 
 
+@kernel
+def _hat_span(g, n):
+    """The cells (first, last) of n whose span meets (g - 1, g + 1), g in cells from the origin."""
+    return max(int(np.floor(g - 1.0)), 0), min(int(np.floor(g + 1.0)), n - 1)
+
+
+@kernel
+def _hat(x, p, ox, oy, oz, inv_dx, gx, gy, gz):
+    """The trilinear hat weight of particle p at the grid point (gx, gy, gz) (in cells from the origin);
+    0 where the particle is a cell or more away along an axis."""
+    wx = 1.0 - abs((x[p, 0] - ox) * inv_dx - gx)
+    wy = 1.0 - abs((x[p, 1] - oy) * inv_dx - gy)
+    wz = 1.0 - abs((x[p, 2] - oz) * inv_dx - gz)
+    if wx > 0.0 and wy > 0.0 and wz > 0.0:
+        return wx * wy * wz
+    return 0.0
+
+
 @kernel(parallel=True)
-def _to_faces(axis, x, vel, starts, order, nx, ny, nz, ox, oy, oz, inv_dx, q, weight):
+def _to_faces(axis, x, vel, starts, order, nx, ny, nz, ox, oy, oz, inv_dx, q):
     """Faces normal to ``axis`` (q: (nx+1, ny, nz) for axis 0, ...): Σ w_p v_p,axis / Σ w_p over the
-    particles within a cell of the face along each axis, w_p the trilinear hat weight; 0 where no
-    particle reaches (``weight`` 0)."""
+    particles within a cell of the face along each axis, w_p the trilinear hat weight (``_hat``); 0 where
+    no particle reaches."""
     for i in prange(q.shape[0]):
         for j in range(q.shape[1]):
             for k in range(q.shape[2]):
                 fx = i + (0.0 if axis == 0 else 0.5)
                 fy = j + (0.0 if axis == 1 else 0.5)
                 fz = k + (0.0 if axis == 2 else 0.5)
-                # cells whose span meets (f - 1, f + 1) along each axis
-                i0, i1 = max(int(np.floor(fx - 1.0)), 0), min(int(np.floor(fx + 1.0)), nx - 1)
-                j0, j1 = max(int(np.floor(fy - 1.0)), 0), min(int(np.floor(fy + 1.0)), ny - 1)
-                k0, k1 = max(int(np.floor(fz - 1.0)), 0), min(int(np.floor(fz + 1.0)), nz - 1)
+                i0, i1 = _hat_span(fx, nx)
+                j0, j1 = _hat_span(fy, ny)
+                k0, k1 = _hat_span(fz, nz)
                 s = 0.0
                 ws = 0.0
                 for ci in range(i0, i1 + 1):
@@ -96,19 +113,15 @@ def _to_faces(axis, x, vel, starts, order, nx, ny, nz, ox, oy, oz, inv_dx, q, we
                         c = (ci * ny + cj) * nz
                         for t in range(starts[c + k0], starts[c + k1 + 1]):
                             p = order[t]
-                            wx = 1.0 - abs((x[p, 0] - ox) * inv_dx - fx)
-                            wy = 1.0 - abs((x[p, 1] - oy) * inv_dx - fy)
-                            wz = 1.0 - abs((x[p, 2] - oz) * inv_dx - fz)
-                            if wx > 0.0 and wy > 0.0 and wz > 0.0:
-                                wt = wx * wy * wz
+                            wt = _hat(x, p, ox, oy, oz, inv_dx, fx, fy, fz)
+                            if wt > 0.0:
                                 s += wt * vel[p, axis]
                                 ws += wt
                 q[i, j, k] = s / ws if ws > 0.0 else 0.0
-                weight[i, j, k] = ws
 
 
 @kernel
-def _nearest(x, starts, order, nx, ny, nz, cx, cy, cz, i, j, k, reach, inv_dx):
+def _nearest(x, starts, order, nx, ny, nz, cx, cy, cz, i, j, k, reach):
     """Distance (m) from (cx, cy, cz) in cell (i, j, k) to the nearest particle in the cells within
     ``reach`` of it; inf if there is none."""
     d2 = np.inf
@@ -175,8 +188,8 @@ def _blended_spheres(x, starts, order, nx, ny, nz, ox, oy, oz, dx, radius_cells,
                     ez = cz - sz / ws
                     phi[i, j, k] = np.sqrt(ex * ex + ey * ey + ez * ez) - r
                 else:
-                    phi[i, j, k] = min(_nearest(x, starts, order, nx, ny, nz, cx, cy, cz, i, j, k, reach + 1,
-                                                inv_dx) - r, far)
+                    phi[i, j, k] = min(_nearest(x, starts, order, nx, ny, nz, cx, cy, cz, i, j, k, reach + 1) - r,
+                                       far)
                 density[i, j, k] = hat
 
 
@@ -202,9 +215,9 @@ def _spread_impulses(points, dv, x, vel, starts, order, nx, ny, nz, ox, oy, oz, 
         gx = (points[q, 0] - ox) * inv_dx
         gy = (points[q, 1] - oy) * inv_dx
         gz = (points[q, 2] - oz) * inv_dx
-        i0, i1 = max(int(np.floor(gx - 1.0)), 0), min(int(np.floor(gx + 1.0)), nx - 1)
-        j0, j1 = max(int(np.floor(gy - 1.0)), 0), min(int(np.floor(gy + 1.0)), ny - 1)
-        k0, k1 = max(int(np.floor(gz - 1.0)), 0), min(int(np.floor(gz + 1.0)), nz - 1)
+        i0, i1 = _hat_span(gx, nx)
+        j0, j1 = _hat_span(gy, ny)
+        k0, k1 = _hat_span(gz, nz)
         total = 0.0
         for sweep in range(2):  # the weights' sum, then the shares
             for ci in range(i0, i1 + 1):
@@ -212,14 +225,12 @@ def _spread_impulses(points, dv, x, vel, starts, order, nx, ny, nz, ox, oy, oz, 
                     c = (ci * ny + cj) * nz
                     for t in range(starts[c + k0], starts[c + k1 + 1]):
                         p = order[t]
-                        wx = 1.0 - abs((x[p, 0] - ox) * inv_dx - gx)
-                        wy = 1.0 - abs((x[p, 1] - oy) * inv_dx - gy)
-                        wz = 1.0 - abs((x[p, 2] - oz) * inv_dx - gz)
-                        if wx > 0.0 and wy > 0.0 and wz > 0.0:
+                        wt = _hat(x, p, ox, oy, oz, inv_dx, gx, gy, gz)
+                        if wt > 0.0:
                             if sweep == 0:
-                                total += wx * wy * wz
+                                total += wt
                             else:
-                                share = wx * wy * wz / total
+                                share = wt / total
                                 vel[p, 0] += dv[q, 0] * share
                                 vel[p, 1] += dv[q, 1] * share
                                 vel[p, 2] += dv[q, 2] * share
@@ -371,7 +382,7 @@ class FlipParticles:
         o = self.origin
         for axis, q in enumerate((u, v, w)):
             _to_faces(axis, self.positions, self.velocities, self._starts, self._order, nx, ny, nz, o[0], o[1], o[2],
-                      1.0 / self.dx, q, np.empty(q.shape))
+                      1.0 / self.dx, q)
 
     def from_grid(self, u, v, w, du, dv, dw) -> None:
         """FLIP/PIC update from the projected velocity u and its change du over the projection."""
