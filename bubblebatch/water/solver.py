@@ -272,6 +272,11 @@ class WaterSolver:
         """(n, 3) water velocity (m/s) at world points (n, 3), trilinear from the MAC faces."""
         return sampling.sample_mac(self.grid.u, self.grid.v, self.grid.w, self.grid.origin, self.grid.dx, points)
 
+    def particle_count(self) -> int:
+        """The surface method's particles: the particle level set's markers, or FLIP's water particles."""
+        particles = self.pls if self.pls is not None else self.flip
+        return len(particles) if particles is not None else 0
+
     def add_impulses(self, points, impulses) -> None:
         """Add momentum impulses (n, 3) N s at world points (n, 3) to the water (forcing.add_impulses): to
         the face velocities, and with FLIP also to the particles that carry them (the next substep's
@@ -460,7 +465,7 @@ class WaterSolver:
             step=self.steps, pressure_iterations=info.iterations, pressure_residual=info.residual,
             pressure_converged=info.converged, pressure_unknowns=info.unknowns,
             active_tiles=int(active.sum()), active_fraction=float(active.mean()), max_speed=self._max_speed,
-            pls_particles=len(self.pls if self.pls is not None else self.flip if self.flip is not None else ()),
+            pls_particles=self.particle_count(),
             pls_escaped=int(escaped),
             volume_target=control.target, volume_outflow=control.outflow, volume_correction=control.correction,
             volume_divergence=source, seconds=clock,
