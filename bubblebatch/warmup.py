@@ -271,7 +271,7 @@ def warm_for_shot(cfg: dict, plan, workers: int | None = None) -> tuple[int, flo
         import numba
 
         workers = numba.get_num_threads()
-    return warm(needed(load_manifest(), shot_features(cfg, plan)), workers)
+    return warm_for_variants([cfg], [plan], workers)
 
 
 if __name__ == "__main__":
