@@ -64,7 +64,7 @@ def _build_table(x, inv_cell, mask):
 
 
 @kernel(parallel="auto")
-def _query(x, support, start, mask, order, xs, hs, cs, buffer, counts, mass, rho):
+def _query(xs, hs, cs, order, start, mask, buffer, counts, mass, rho):
     """Fill row i of ``buffer`` (capacity buffer.shape[1]) with i's neighbours; counts[i] is their number,
     which may exceed the capacity (the caller then retries with a larger buffer).
     xs, hs, cs: positions, supports and cells in bucket order, so a bucket is read contiguously.
@@ -74,7 +74,7 @@ def _query(x, support, start, mask, order, xs, hs, cs, buffer, counts, mass, rho
     particle's row has a fixed order. Parallel over buckets (a hash collision puts several cells in one;
     they are taken in turn); each particle writes only its own row.
     """
-    n = x.shape[0]
+    n = xs.shape[0]
     cap = buffer.shape[1]
     with_density = mass.shape[0] == n
     nb = start.shape[0] - 1
@@ -168,10 +168,10 @@ def find_neighbours(x: np.ndarray, support: np.ndarray, capacity: int = DEFAULT_
     buffer = np.empty((n, capacity), np.int64)
     m = np.zeros(0) if mass is None else np.ascontiguousarray(mass, float)
     rho = np.empty(len(m))
-    _query(x, support, start, table - 1, order, xs, hs, cs, buffer, counts, m, rho)
+    _query(xs, hs, cs, order, start, table - 1, buffer, counts, m, rho)
     if counts.max() > capacity:
         buffer = np.empty((n, int(counts.max())), np.int64)
-        _query(x, support, start, table - 1, order, xs, hs, cs, buffer, counts, m, rho)
+        _query(xs, hs, cs, order, start, table - 1, buffer, counts, m, rho)
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     indices = np.empty(offsets[-1], np.int64)
