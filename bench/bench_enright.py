@@ -8,8 +8,8 @@ a sphere of radius 0.15 at (0.35, 0.35, 0.35) in the unit box is stretched by
 reaching its thinnest at t = T/2 and returning to the sphere at t = T. We report the volume ratio V/V0
 at t = 1.5 and 3 and the wall time for each surface method (levelset, pls) and advection scheme
 (sl, bfecc) at 64³ and 100³, for FLIP's particles (flip.py: advected by the field, φ built from them
-each step; their own volume is exact, so what changes is what their surface encloses), and beside them OpenVDB's own level set advection of the same test
-(``vdb_tool -enright``: HJ-WENO5 with TVD-RK2, a narrow-band level set tracker), measured with the
+each step; their own volume is exact, so what changes is what their surface encloses), and beside
+them OpenVDB's own level set advection of the same test (``vdb_tool -enright``: HJ-WENO5 with TVD-RK2, a narrow-band level set tracker), measured with the
 same volume estimate. Figures are printed as a table and written to bench/out/enright.json.
 
 Not a test: it takes tens of minutes on two cores.
