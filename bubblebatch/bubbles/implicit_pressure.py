@@ -30,7 +30,7 @@ import numpy as np
 from numba import prange
 
 from ..jit import kernel
-from .kernels import cohesion_shape, cubic_dw
+from .kernels import cohesion_shape, mean_dw
 from .springs import BubbleSprings
 
 
@@ -44,6 +44,14 @@ def cubic_ddw(r, H):
     if q <= 0.5:
         return s * (6.0 * q - 2.0)
     return s * 2.0 * (1.0 - q)
+
+
+@kernel(inline=True)
+def mean_ddw(r, Hi, Hj):
+    """(W''(r, H_i) + W''(r, H_j)) / 2; one evaluation when H_i = H_j (bubblebatch.bubbles.kernels.mean_dw)."""
+    if Hi == Hj:
+        return cubic_ddw(r, Hi)
+    return 0.5 * (cubic_ddw(r, Hi) + cubic_ddw(r, Hj))
 
 
 @kernel(inline=True)
@@ -97,13 +105,13 @@ def pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, k, c_scal
             h4 = hij * hij * hij * hij
             vv = vi * vj
             pp = pi + k * rho[j]
-            dw = 0.5 * (cubic_dw(r, hi) + cubic_dw(r, hj))
+            dw = mean_dw(r, hi, hj)
             # phi / r, in sph.pressure_cohesion_force's own arithmetic (the same bits of force)
             a = -vv * pp * dw / r - c_scale * vi * vj * cohesion_shape(r, hij) / h4 / r
             f0 += a * d0
             f1 += a * d1
             f2 += a * d2
-            dphi = -vv * pp * 0.5 * (cubic_ddw(r, hi) + cubic_ddw(r, hj)) - c_scale * vv * cohesion_slope(r, hij) / h4
+            dphi = -vv * pp * mean_ddw(r, hi, hj) - c_scale * vv * cohesion_slope(r, hij) / h4
             kr = min(dphi, 0.0)
             kt = min(a, 0.0)
             e[s, 0] = d0 / r

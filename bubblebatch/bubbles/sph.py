@@ -13,7 +13,7 @@ import numpy as np
 from numba import prange
 
 from ..jit import kernel
-from .kernels import cohesion_shape, cubic_dw, cubic_w
+from .kernels import cohesion_shape, cubic_w, mean_dw, mean_w
 
 
 @kernel(parallel="auto")
@@ -72,7 +72,7 @@ def pressure_cohesion_force(x, mass, rho, support, offsets, indices, k, cohesion
             vj = mass[j] / rho[j]
             hj = support[j]
             # (grad W(x_ij, H_i) + grad W(x_ij, H_j)) / 2 = g * (x_i - x_j) / r
-            g = 0.5 * (cubic_dw(r, hi) + cubic_dw(r, hj))
+            g = mean_dw(r, hi, hj)
             a = -vi * vj * (pi + k * rho[j]) * g / r
             hij = 0.5 * (hi + hj)
             c = c_scale * vi * vj * cohesion_shape(r, hij) / (hij * hij * hij * hij) / r
@@ -106,7 +106,7 @@ def viscosity_exchange(x, v, mass, rho, support, offsets, indices, strength):
             d1 = x[i, 1] - x[j, 1]
             d2 = x[i, 2] - x[j, 2]
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            w = 0.5 * (cubic_w(r, hi) + cubic_w(r, support[j]))
+            w = mean_w(r, hi, support[j])
             vol = 0.5 * (mass[i] / rho[i] + mass[j] / rho[j])
             c = strength * 2.0 * mass[j] / (mass[i] + mass[j]) * vol * w
             a0 += c * (v[j, 0] - v[i, 0])
@@ -137,7 +137,7 @@ def vorticity(x, v, mass, rho, support, offsets, indices):
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if r <= 0.0:
                 continue
-            g = 0.5 * (cubic_dw(r, hi) + cubic_dw(r, support[j])) / r * mass[j] / rho[j]
+            g = mean_dw(r, hi, support[j]) / r * mass[j] / rho[j]
             g0, g1, g2 = g * d0, g * d1, g * d2
             u0 = v[j, 0] - v[i, 0]
             u1 = v[j, 1] - v[i, 1]
@@ -172,7 +172,7 @@ def vorticity_confinement(x, omega, mass, rho, support, offsets, indices, epsilo
             if r <= 0.0:
                 continue
             wj = math.sqrt(omega[j, 0] ** 2 + omega[j, 1] ** 2 + omega[j, 2] ** 2)
-            g = 0.5 * (cubic_dw(r, hi) + cubic_dw(r, support[j])) / r * mass[j] / rho[j] * (wj - wi)
+            g = mean_dw(r, hi, support[j]) / r * mass[j] / rho[j] * (wj - wi)
             e0 += g * d0
             e1 += g * d1
             e2 += g * d2
