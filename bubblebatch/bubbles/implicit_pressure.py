@@ -82,8 +82,9 @@ def pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, k, c_scal
     f = np.zeros((n, 3))
     e = np.empty((indices.shape[0], 3))
     coef = np.empty((indices.shape[0], 2))
+    vol = mass / rho  # V_i = m_i / rho_i, once a particle
     for i in prange(n):
-        vi = mass[i] / rho[i]
+        vi = vol[i]
         pi = k * rho[i]
         hi = support[i]
         f0 = 0.0
@@ -99,7 +100,7 @@ def pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, k, c_scal
                 e[s, 0] = e[s, 1] = e[s, 2] = 0.0
                 coef[s, 0] = coef[s, 1] = 0.0
                 continue
-            vj = mass[j] / rho[j]
+            vj = vol[j]
             hj = support[j]
             hij = 0.5 * (hi + hj)
             h4 = hij * hij * hij * hij

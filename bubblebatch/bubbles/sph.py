@@ -54,8 +54,9 @@ def pressure_cohesion_force(x, mass, rho, support, offsets, indices, k, cohesion
     # 12/pi = |dW/dr| H^4 at r = H/2 (one packing spacing): cohesion = 1 balances the pressure pull of a
     # pair at rest spacing, so a packed bubble is near equilibrium.
     c_scale = cohesion_scale(cohesion, k, rho_rest)
+    vol = mass / rho  # V_i = m_i / rho_i, once a particle
     for i in prange(n):
-        vi = mass[i] / rho[i]
+        vi = vol[i]
         pi = k * rho[i]
         hi = support[i]
         f0 = 0.0
@@ -69,7 +70,7 @@ def pressure_cohesion_force(x, mass, rho, support, offsets, indices, k, cohesion
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if r <= 0.0:
                 continue
-            vj = mass[j] / rho[j]
+            vj = vol[j]
             hj = support[j]
             # (grad W(x_ij, H_i) + grad W(x_ij, H_j)) / 2 = g * (x_i - x_j) / r
             g = mean_dw(r, hi, hj)
@@ -95,6 +96,7 @@ def viscosity_exchange(x, v, mass, rho, support, offsets, indices, strength):
     """
     n = x.shape[0]
     dv = np.zeros((n, 3))
+    vol = mass / rho  # V_i = m_i / rho_i, once a particle
     for i in prange(n):
         hi = support[i]
         a0 = 0.0
@@ -107,8 +109,7 @@ def viscosity_exchange(x, v, mass, rho, support, offsets, indices, strength):
             d2 = x[i, 2] - x[j, 2]
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             w = mean_w(r, hi, support[j])
-            vol = 0.5 * (mass[i] / rho[i] + mass[j] / rho[j])
-            c = strength * 2.0 * mass[j] / (mass[i] + mass[j]) * vol * w
+            c = strength * 2.0 * mass[j] / (mass[i] + mass[j]) * (0.5 * (vol[i] + vol[j])) * w
             a0 += c * (v[j, 0] - v[i, 0])
             a1 += c * (v[j, 1] - v[i, 1])
             a2 += c * (v[j, 2] - v[i, 2])
