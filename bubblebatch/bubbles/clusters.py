@@ -31,6 +31,7 @@ def connected_components(x, support, offsets, indices, link_fraction):
     n = x.shape[0]
     parent = np.arange(n)
     for i in range(n):
+        a = -1  # i's root, found at its first link and kept while this row's unions leave it a root
         for s in range(offsets[i], offsets[i + 1]):
             j = indices[s]
             if j <= i:
@@ -40,13 +41,15 @@ def connected_components(x, support, offsets, indices, link_fraction):
             d2 = x[i, 2] - x[j, 2]
             h = link_fraction * 0.5 * (support[i] + support[j])
             if d0 * d0 + d1 * d1 + d2 * d2 < h * h:
-                a = _find(parent, i)
+                if a < 0:
+                    a = _find(parent, i)
                 b = _find(parent, j)
                 if a != b:
                     if a < b:
                         parent[b] = a
                     else:
                         parent[a] = b
+                        a = b
     label = np.full(n, -1, np.int64)
     comp = np.empty(n, np.int64)
     nc = 0
