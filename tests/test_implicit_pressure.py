@@ -124,8 +124,11 @@ def test_same_bits_serial_and_threaded():
     m = np.linspace(1.0, 2.0, len(x)) * 1e-6
     p1 = ip.block_preconditioner(e1, c1, o, m, 1e-6, parallel=False)
     assert np.array_equal(p1, ip.block_preconditioner(e1, c1, o, m, 1e-6, parallel=True))
-    assert np.array_equal(ip.jacobian_product(u, e1, c1, o, ix, parallel=False),
-                          ip.jacobian_product(u, e1, c1, o, ix, parallel=True))
+    ju = ip.jacobian_product(u, ip._NO_MASS, 1.0, e1, c1, o, ix, parallel=False)
+    assert np.array_equal(ju, ip.jacobian_product(u, ip._NO_MASS, 1.0, e1, c1, o, ix, parallel=True))
+    for parallel in (False, True):  # the operator's product M u - dt^2 J u in one pass: numpy's bits
+        assert np.array_equal(ip.jacobian_product(u, m, -1e-6, e1, c1, o, ix, parallel=parallel),
+                              m[:, None] * u - 1e-6 * ju)
 
 
 SHOT = """

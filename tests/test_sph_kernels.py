@@ -101,7 +101,7 @@ def test_neighbour_lists_equal_brute_force(adaptive):
     ref = brute_pairs(x, support)
     for i in range(len(x)):
         row = nb.row(i)
-        assert len(row) == len(set(row.tolist())), "duplicate neighbour"
+        assert np.all(np.diff(row) > 0), "a row is sorted by j, without duplicates"
         assert set(row.tolist()) == ref[i]
 
 
@@ -118,6 +118,59 @@ def test_neighbour_search_handles_far_apart_particles_with_small_memory():
     x = np.array([[0.0, 0.0, 0.0], [1e-3, 0, 0], [100.0, 50.0, -30.0], [100.0, 50.0015, -30.0]])
     nb = neighbours.find_neighbours(x, np.full(4, 2e-3))
     assert [set(nb.row(i).tolist()) for i in range(4)] == [{1}, {0}, {3}, {2}]
+
+
+def _moving_cloud(steps, seed):
+    """Positions of a jittered block that drifts (4 mm a step, far past any skin) while its particles
+    wander 0.02-0.1 mm a step about the drift, then loses a particle and changes a support."""
+    rng = np.random.default_rng(seed)
+    x = block(1e-3, 7, jitter=0.3, seed=seed)
+    support = np.where(rng.random(len(x)) < 0.2, 2.6e-3, 2e-3)
+    pid = np.arange(len(x))
+    for k in range(steps):
+        x = x + np.array([0.0, 4e-3, 0.0]) + rng.normal(scale=rng.uniform(2e-5, 1e-4), size=x.shape)
+        if k == steps // 2:  # a particle leaves
+            x, support, pid = x[1:], support[1:], pid[1:]
+        if k == 3 * steps // 4:
+            support = support.copy()
+            support[5] = 2.2e-3
+        yield x, support, pid
+
+
+@pytest.mark.parametrize("skin", [0.0, 0.3, 1.0])
+def test_kept_neighbour_lists_are_a_fresh_search_bit_for_bit(skin):
+    """NeighbourList gives find_neighbours' rows and density at every step, whenever it last searched,
+    and searches again when particles leave or change support; with a skin it searches less."""
+    lists = neighbours.NeighbourList(skin)
+    steps = 0
+    for x, support, pid in _moving_cloud(40, seed=5):
+        mass = 1e-9 * support / 2e-3
+        kept = lists.find(x, support, pid, mass=mass)
+        fresh = neighbours.find_neighbours(x, support, mass=mass)
+        np.testing.assert_array_equal(kept.offsets, fresh.offsets)
+        np.testing.assert_array_equal(kept.indices, fresh.indices)
+        np.testing.assert_array_equal(kept.density, fresh.density)
+        steps += 1
+    if skin == 0.0:
+        assert lists.searches == steps
+    else:  # measured: 0.3 -> 15 searches, 1.0 -> 3 (the first, the departure and the support change)
+        assert 3 <= lists.searches <= 0.4 * steps
+
+
+def test_kept_neighbour_lists_search_again_before_a_pair_could_be_missed():
+    """Two particles approaching each other head on, each by a fifth of the skin a step: the kept rows
+    never miss the pair that comes within reach (the displacement bound, not the drift, decides)."""
+    support = np.full(2, 2e-3)
+    lists = neighbours.NeighbourList(0.3)
+    pid = np.arange(2)
+    searches = []
+    for k in range(30):
+        gap = 4e-3 - k * 0.2 * 0.3 * 2e-3
+        x = np.array([[0.0, 0.0, 0.0], [gap, 0.0, 0.0]])
+        nb = lists.find(x, support, pid)
+        assert (len(nb.row(0)) == 1) == (gap < 2e-3)
+        searches.append(lists.searches)
+    assert 1 < searches[-1] < 30
 
 
 def reference_density(x, mass, support):

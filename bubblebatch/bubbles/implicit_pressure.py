@@ -127,10 +127,12 @@ def pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, k, c_scal
 
 
 @kernel(parallel="auto")
-def jacobian_product(u, e, coef, offsets, indices):
-    """(J u)_i = sum_j K_ij (u_i - u_j), N/s for u in m/s, K_ij = kr e e^T + kt (I - e e^T) from
-    ``pair_forces_and_stiffness``; (n, 3). Each pair's block enters both rows alike, so sum_i (J u)_i = 0."""
+def jacobian_product(u, m, scale, e, coef, offsets, indices):
+    """m_i u_i + scale (J u)_i (n, 3), with (J u)_i = sum_j K_ij (u_i - u_j), N/s for u in m/s,
+    K_ij = kr e e^T + kt (I - e e^T) from ``pair_forces_and_stiffness``; m (n,) kg, or empty for J u alone.
+    Each pair's block enters both rows alike, so sum_i (J u)_i = 0."""
     n = u.shape[0]
+    shifted = m.shape[0] == n
     out = np.zeros((n, 3))
     for i in prange(n):
         a0 = 0.0
@@ -147,9 +149,14 @@ def jacobian_product(u, e, coef, offsets, indices):
             a0 += kt * w0 + c * e0
             a1 += kt * w1 + c * e1
             a2 += kt * w2 + c * e2
-        out[i, 0] = a0
-        out[i, 1] = a1
-        out[i, 2] = a2
+        if shifted:
+            out[i, 0] = m[i] * u[i, 0] + scale * a0
+            out[i, 1] = m[i] * u[i, 1] + scale * a1
+            out[i, 2] = m[i] * u[i, 2] + scale * a2
+        else:
+            out[i, 0] = a0
+            out[i, 1] = a1
+            out[i, 2] = a2
     return out
 
 
@@ -231,6 +238,9 @@ def cg_direction(p, z, beta):
             p[i, k] = z[i, k] + beta * p[i, k]
 
 
+_NO_MASS = np.zeros(0)
+
+
 class InternalJacobian:
     """u -> J u (``jacobian_product``) of one substep's pair stiffness (``pair_forces_and_stiffness``)."""
 
@@ -245,7 +255,11 @@ class InternalJacobian:
         return f, cls(e, coef, offsets, indices)
 
     def __call__(self, u: np.ndarray) -> np.ndarray:
-        return jacobian_product(u, self.e, self.coef, self.offsets, self.indices)
+        return jacobian_product(u, _NO_MASS, 1.0, self.e, self.coef, self.offsets, self.indices)
+
+    def shifted(self, u: np.ndarray, m: np.ndarray, scale: float) -> np.ndarray:
+        """m u + scale J u (n, 3) in one pass, m (n,) kg."""
+        return jacobian_product(u, m, scale, self.e, self.coef, self.offsets, self.indices)
 
     def preconditioner(self, mass_op: np.ndarray, dt: float) -> np.ndarray:
         """``block_preconditioner``: the inverse diagonal blocks of M' - dt^2 J, M' = ``mass_op`` (n,); (n, 3, 3)."""
@@ -274,9 +288,10 @@ def velocity_change(jac, dv0: np.ndarray, inertia: np.ndarray, v: np.ndarray, dt
     ms = None if springs is None else m * springs.factor(dt)[:, None]
     mass_op = m if ms is None else m + ms  # M (1 + s)
     blocks = jac.preconditioner(mass_op[:, 0], dt)
+    inertia = np.ascontiguousarray(inertia, dtype=np.float64)
 
     def apply(u):  # (M + s M Q - dt^2 J) u
-        out = m * u - dt * dt * jac(u)
+        out = jac.shifted(u, inertia, -(dt * dt))
         return out if ms is None else out + ms * springs.affine(u)
 
     dv = np.array(dv0, dtype=np.float64, order="C")

@@ -92,7 +92,7 @@ class BubbleStage:
         self.control = StepControl()  # the run loop puts its substep guard here (bubblebatch.model.stage)
         self._frame = _FrameCounters()
         self.bubble_count = 0
-        self._nbr_capacity = neighbours.DEFAULT_CAPACITY  # row capacity of the next neighbour search
+        self._nbrs = neighbours.NeighbourList()  # candidates kept over substeps; rebuilt identically on resume
         self.pressure_step = None
         if self.b["pressure"] == "implicit":
             from .implicit_pressure import ImplicitPressureStep  # compiled only for a shot that uses it
@@ -109,8 +109,7 @@ class BubbleStage:
         fc = self._frame
         support = SUPPORT_PER_RADIUS * p.radius
         mass = self.w["air_density"] * p.volume
-        nbrs = neighbours.find_neighbours(p.x, support, self._nbr_capacity, mass=mass)  # and the density
-        self._nbr_capacity = neighbours.capacity_for(nbrs)
+        nbrs = self._nbrs.find(p.x, support, p.pid, mass=mass)  # and the density
         rho = nbrs.density
         t0 = fc.clock("neighbours", t0)
         comp, nc = clusters.connected_components(p.x, support, nbrs.offsets, nbrs.indices, clusters.LINK_FRACTION) \
@@ -297,7 +296,8 @@ class BubbleStage:
         self._frame = _FrameCounters()
         out = {"bubbles": self.bubble_count, "bubble_substeps": f.substeps, "merges": f.merges, "splits": f.splits,
                "emitted_bubbles": f.emitted_bubbles, "burst_bubbles": f.burst_bubbles,
-               "burst_particles": f.burst_particles, "wall": f.wall}
+               "burst_particles": f.burst_particles, "neighbour_searches": self._nbrs.searches, "wall": f.wall}
+        self._nbrs.searches = 0
         for term in self.terms:
             out.update(term.frame_stats(state))
         if self.pressure_step is not None:
