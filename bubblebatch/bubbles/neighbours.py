@@ -67,8 +67,10 @@ def _build_table(x, inv_cell, mask):
 
 @kernel(parallel="auto")
 def _query(xs, hs, cs, order, start, mask, reach, buffer, counts):
-    """Fill row i of ``buffer`` (capacity buffer.shape[1]) with the j != i closer than max(H_i, H_j) + reach;
-    counts[i] is their number, which may exceed the capacity (the caller then retries with a larger buffer).
+    """Fill row i of ``buffer`` (capacity buffer.shape[1]) with the j != i closer than max(H_i, H_j) + reach,
+    sorted by j (insertion as found: rows hold a few dozen entries), so that a row's order depends only on
+    which pairs it holds; counts[i] is their number, which may exceed the capacity (the caller then
+    retries with a larger buffer).
     xs, hs, cs: positions, supports and cells in bucket order, so a bucket is read contiguously.
     A cell at a time: the candidates in the 27 cells around it are gathered once and tested for each of the
     cell's particles. Parallel over buckets (a hash collision puts several cells in one; they are taken in
@@ -120,26 +122,24 @@ def _query(xs, hs, cs, order, start, mask, reach, buffer, counts):
                         j = order[s]
                         if j == i:
                             continue
-                        if k < cap:
-                            buffer[i, k] = j
+                        if k < cap:  # insertion into the row, sorted by j
+                            u = k
+                            while u > 0 and buffer[i, u - 1] > j:
+                                buffer[i, u] = buffer[i, u - 1]
+                                u -= 1
+                            buffer[i, u] = j
                         k += 1
                 counts[i] = k
 
 
 @kernel(parallel="auto")
-def _sorted_rows(buffer, counts, offsets, indices):
-    """Row i of ``buffer`` (its first counts[i] entries) into indices[offsets[i]:offsets[i + 1]], sorted by j
-    (insertion sort: rows hold a few dozen entries), so a row's order depends only on which pairs it holds."""
+def _copy_rows(buffer, counts, offsets, indices):
+    """Row i of ``buffer`` (its first counts[i] entries) into indices[offsets[i]:offsets[i + 1]]."""
     n = buffer.shape[0]
     for i in prange(n):
         o = offsets[i]
         for k in range(counts[i]):
-            j = buffer[i, k]
-            t = o + k
-            while t > o and indices[t - 1] > j:
-                indices[t] = indices[t - 1]
-                t -= 1
-            indices[t] = j
+            indices[o + k] = buffer[i, k]
 
 
 @kernel(parallel="auto")
@@ -226,7 +226,7 @@ def _candidates(x: np.ndarray, support: np.ndarray, reach: float, capacity: int)
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     indices = np.empty(offsets[-1], np.int64)
-    _sorted_rows(buffer, counts, offsets, indices)
+    _copy_rows(buffer, counts, offsets, indices)
     return offsets, indices
 
 
