@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from bubblebatch.bubbles import clusters, emit
-from bubblebatch.bubbles.neighbours import find_neighbours
+from bubblebatch.bubbles.neighbours import NeighbourList, find_neighbours
 from bubblebatch.sim.plan import bubble_stage
 from bubblebatch.model.particles import AirParticles
 from bubblebatch.model.state import Clock, SimState
@@ -62,12 +62,18 @@ def step_timing(n_target: int, repeats: int = 7, d_mm: float = 6.0) -> dict:
     state = plume_state(n_target, cfg, d_mm)
     stage = bubble_stage(cfg, StillWater(1, 0.59, []))
     p = state.particles
-    find_neighbours(p.x, 4 * p.radius)  # warm (compile or cache load)
-    nb_times = []
+    mass = cfg["water"]["air_density"] * p.volume
+    kept = NeighbourList()
+    find_neighbours(p.x, 4 * p.radius, mass=mass)  # warm (compile or cache load)
+    kept.find(p.x, 4 * p.radius, p.pid, mass=mass)
+    nb_times, kept_times = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        find_neighbours(p.x, 4 * p.radius)
+        find_neighbours(p.x, 4 * p.radius, mass=mass)  # a search (and the density)
         nb_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        kept.find(p.x, 4 * p.radius, p.pid, mass=mass)  # the kept candidates' pass, as between searches
+        kept_times.append(time.perf_counter() - t0)
     steps, phases = [], []
     for k in range(repeats + 1):
         stage._frame.wall.clear()
@@ -82,6 +88,7 @@ def step_timing(n_target: int, repeats: int = 7, d_mm: float = 6.0) -> dict:
     med = {name: statistics.median(ph.get(name, 0.0) for ph in phases) for name in phases[0]}
     return {"particles": len(p), "d_mm": d_mm, "step_ms": 1e3 * statistics.median(steps),
             "neighbours_ms": 1e3 * statistics.median(nb_times),
+            "neighbours_kept_ms": 1e3 * statistics.median(kept_times),
             "phases_ms": {k: round(1e3 * v, 3) for k, v in med.items()}}
 
 
@@ -127,14 +134,15 @@ def main(argv=None):
     OUT.mkdir(exist_ok=True)
     quick = "--quick" in (argv if argv is not None else sys.argv[1:])
     result = {"step": [], "diameter": [], "resolution": []}
-    print("bubble step time on this machine (median of 7 steps; phases in ms; 6 mm bubbles, and 4 mm as at "
-          "paper scale)")
+    print("bubble step time on this machine (median of 7 steps of 0.1 ms, so the neighbour lists are kept: a run "
+          "searches\nevery few substeps, ~4.6 at paper scale; phases in ms; 6 mm bubbles, and 4 mm as at paper scale)")
     for n, d in ([(10_000, 6.0), (16_000, 4.0)] if quick else [(10_000, 6.0), (32_000, 6.0), (100_000, 6.0),
                                                                  (16_000, 4.0)]):
         r = step_timing(n, d_mm=d)
         result["step"].append(r)
-        print(f"  {r['particles']:7d} particles of {d:g} mm: step {r['step_ms']:8.2f} ms  neighbour build "
-              f"{r['neighbours_ms']:7.2f} ms  shape term (bubbles.shape = \"wellek\") "
+        print(f"  {r['particles']:7d} particles of {d:g} mm: step {r['step_ms']:8.2f} ms  neighbour search "
+              f"{r['neighbours_ms']:7.2f} ms  kept lists {r['neighbours_kept_ms']:6.2f} ms  shape term "
+              f"(bubbles.shape = \"wellek\") "
               f"{r['phases_ms'].get('shape', 0):.3f} ms\n      {r['phases_ms']}")
     ref = reference()
     print("\nterminal velocity and aspect ratio vs diameter (calibrated drag, upper surface), beside the reference:"
