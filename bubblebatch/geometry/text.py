@@ -8,6 +8,7 @@ x = 0, capitals up +y from y = 0 to ``height``, extruded along z from -depth/2 t
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 
@@ -35,10 +36,16 @@ def glyph_polygons(text: str, font: str, height: float):
 
 
 def text_mesh(text: str, font: str | None, height: float, depth: float):
-    """A closed trimesh of ``text``: one watertight body per connected glyph part."""
+    """A closed trimesh of ``text``: one watertight body per connected glyph part (a copy of the one built
+    for these arguments, which validation and the run both ask for)."""
+    return _built_text_mesh(text, font or default_font(), float(height), float(depth)).copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _built_text_mesh(text: str, font: str, height: float, depth: float):
     import trimesh
 
-    shape = glyph_polygons(text, font or default_font(), height)
+    shape = glyph_polygons(text, font, height)
     parts = [shape] if shape.geom_type == "Polygon" else list(shape.geoms)
     parts = [p for p in parts if p.area > 0]
     if not parts:
