@@ -34,6 +34,7 @@ from bubblebatch.water.advect import advect_scalar, tiles_covering
 from bubblebatch.water.levelset import redistance, sphere_sdf, water_volume
 from bubblebatch.water.flip import FlipParticles
 from bubblebatch.water.pls import ParticleLevelSet, PLSParams
+from bubblebatch.water.redistancing import SLOPE_REACH
 
 PERIOD = 3.0
 CENTRE = (0.35, 0.35, 0.35)
@@ -71,8 +72,8 @@ def surface_substep(phi, pls, field, time_scale, origin, h, dt, scheme, width):
     u, v, w = (time_scale * q for q in field)
     tiles = tiles_covering(np.abs(phi) < width)
     phi = advect_scalar(phi, u, v, w, origin, h, dt, scheme, tiles=tiles)
-    if pls is None:
-        return redistance(phi, h, width=width)
+    if pls is None:  # the plain level set, as the solver redistances it
+        return redistance(phi, h, width=width, slope_reach=SLOPE_REACH)
     pls.advect(u, v, w, dt)
     phi = pls.correct(phi)
     pls.reseed(phi)

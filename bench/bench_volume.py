@@ -38,6 +38,7 @@ CONFIGS = {
     "closed-no-control": {"open_top": False, "volume_gain": 0.0},
     "sl-no-control": {"advection": "sl", "volume_gain": 0.0},
     "no-reseed-no-control": {"reseed_interval": 0, "volume_gain": 0.0},
+    "levelset": {"surface": "levelset"},
     "levelset-no-control": {"surface": "levelset", "volume_gain": 0.0},
     # the particle level set as it was before deep-escaped particles were deleted (pls.PLSParams.drop_*)
     "keep-escaped-no-control": {"volume_gain": 0.0, "pls": {"drop_air": 0.0, "drop_water": 0.0}},
@@ -47,7 +48,7 @@ CONFIGS = {
     "flip-closed-no-control": {"surface": "flip", "open_top": False, "volume_gain": 0.0},
 }
 DEFAULT_CONFIGS = ("default", "closed", "no-control", "closed-no-control", "keep-escaped-no-control",
-                   "levelset-no-control", "flip", "flip-closed", "flip-no-control", "flip-closed-no-control")
+                   "levelset", "levelset-no-control", "flip", "flip-closed", "flip-no-control", "flip-closed-no-control")
 
 
 def settings_for(dx: float, overrides: dict) -> WaterSettings:

@@ -46,6 +46,10 @@ KEEP_TOL = 0.05
 KEEP_CURV = 1.0
 KEEP_CURV_MAX = 2.0 * KMAX**2
 DISC = 0.5  # radius (cells) of the tangent-plane patch that each closest point stands for
+# the plain level set rescales an interface cell by the mean slope of the interface cells within this
+# many cells (Chebyshev), not by its own: on a sheet one or two cells thick the cells either side of a
+# crossing read different slopes, and rescaling each by its own moves the crossing into the air
+SLOPE_REACH = 2
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -114,23 +118,135 @@ def _beside_other_sign(phi: np.ndarray) -> np.ndarray:
     return (dilate_cells(phi <= 0.0, 1) & (phi > 0.0)) | (dilate_cells(phi >= 0.0, 1) & (phi < 0.0))
 
 
-def _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2):
+def _interface_points(phi, h, tol, slope_reach, d, cp, nrm, d2, cp2, nrm2):
     """The interface cells' sub-cell distances and closest points into both buffers: see
-    ``_surface_points``."""
-    _surface_points(phi, _beside_other_sign(phi), h, tol, d, cp, nrm, d2, cp2, nrm2)
+    ``_surface_points``; with ``slope_reach`` > 0 each cell's slope and allowance are the means of the
+    interface cells' within that many cells (``_surface_slopes``, ``_box_mean_of_positive``)."""
+    beside = _beside_other_sign(phi)
+    if slope_reach == 0:
+        _surface_points(phi, beside, _NO_GRID, _NO_GRID, h, tol, d, cp, nrm, d2, cp2, nrm2)
+        return
+    g, allowance = np.empty(phi.shape), np.empty(phi.shape)
+    _surface_slopes(phi, beside, h, tol, g, allowance)
+    gbar = _box_mean_of_positive(g, slope_reach)
+    abar = _box_mean_of_positive(allowance, slope_reach) if tol > 0.0 else np.full(phi.shape, -1.0)
+    _surface_points(phi, beside, gbar, abar, h, tol, d, cp, nrm, d2, cp2, nrm2)
+
+
+_NO_GRID = np.zeros((0, 0, 0))
+
+
+@kernel
+def _slope_and_normal(phi, i, j, k):
+    """At cell (i, j, k): the slope g = |∇φ| h (Russo & Smereka's differences, ``_diff``), the gradient
+    (cx, cy, cz) of central differences (one-sided where they cancel at a perfect kink) and its length
+    cn, and s2 = Σ_a (∂²φ/∂a²)² h^4 (0 along an axis at a wall); g = 0 where φ is flat around a corner
+    crossing."""
+    nx, ny, nz = phi.shape
+    p = phi[i, j, k]
+    hm = i > 0
+    hp = i < nx - 1
+    pm = phi[i - 1, j, k] if hm else p
+    pp = phi[i + 1, j, k] if hp else p
+    cx, rx, mx = _diff(pm, p, pp, hm, hp)
+    s2 = (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0  # squared second differences, 0 at a wall
+    hm = j > 0
+    hp = j < ny - 1
+    pm = phi[i, j - 1, k] if hm else p
+    pp = phi[i, j + 1, k] if hp else p
+    cy, ry, my = _diff(pm, p, pp, hm, hp)
+    s2 += (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0
+    hm = k > 0
+    hp = k < nz - 1
+    pm = phi[i, j, k - 1] if hm else p
+    pp = phi[i, j, k + 1] if hp else p
+    cz, rz, mz = _diff(pm, p, pp, hm, hp)
+    s2 += (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0
+    g = math.sqrt(rx + ry + rz)  # |∇φ| h
+    if g == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, s2
+    c2 = cx * cx + cy * cy + cz * cz
+    if c2 < 1e-6 * g * g:
+        cx, cy, cz = mx, my, mz  # a perfect kink: the normal from one-sided differences
+        c2 = cx * cx + cy * cy + cz * cz
+    return g, cx, cy, cz, math.sqrt(c2), s2
+
+
+@kernel(inline=True)
+def _allowance(tol, s2, h):
+    """How far |∇φ| may be from 1 and a cell still count as a distance: ``tol``, or what the stencil itself
+    reads off an exact distance at this curvature (KEEP_CURV Σ (∂²φ/∂a²)², cells), up to the curvature
+    KMAX that a patch resolves (beyond: a kink, not a curved distance)."""
+    return max(tol, min(KEEP_CURV * s2 / (h * h), KEEP_CURV_MAX))
 
 
 @kernel(parallel=True)
-def _surface_points(phi, beside, h, tol, d, cp, nrm, d2, cp2, nrm2):
+def _surface_slopes(phi, beside, h, tol, g, allowance):
+    """At the interface cells (``beside``, φ != 0): the slope g = |∇φ| h and the ``_allowance`` (where
+    ``tol`` > 0); both 0 elsewhere, and g = 0 where φ is flat around a corner crossing."""
+    nx, ny, nz = phi.shape
+    for i in prange(nx):
+        for j in range(ny):
+            for k in range(nz):
+                g[i, j, k] = 0.0
+                allowance[i, j, k] = 0.0
+                if phi[i, j, k] == 0.0 or not beside[i, j, k]:
+                    continue
+                slope, _, _, _, _, s2 = _slope_and_normal(phi, i, j, k)
+                g[i, j, k] = slope
+                if slope > 0.0 and tol > 0.0:
+                    allowance[i, j, k] = _allowance(tol, s2, h)
+
+
+@kernel(parallel=True)
+def _box_sum_along(src, axis, r, out):
+    """out = the sum of ``src`` over the 2r + 1 cells along ``axis`` centred on each cell (those inside
+    the grid), each cell's terms added in the same order whatever the thread count."""
+    nx, ny, nz = src.shape
+    n = src.shape[axis]
+    for i in prange(nx):
+        for j in range(ny):
+            for k in range(nz):
+                m = i if axis == 0 else (j if axis == 1 else k)
+                acc = 0.0
+                for q in range(max(m - r, 0), min(m + r + 1, n)):
+                    if axis == 0:
+                        acc += src[q, j, k]
+                    elif axis == 1:
+                        acc += src[i, q, k]
+                    else:
+                        acc += src[i, j, q]
+                out[i, j, k] = acc
+
+
+def _box_mean_of_positive(g: np.ndarray, r: int) -> np.ndarray:
+    """The mean of the positive values of ``g`` over the (2r + 1)³ cube around each cell (0 where it
+    holds none), by separable sums of the values and of their count."""
+    total, count = np.where(g > 0.0, g, 0.0), (g > 0.0).astype(np.float64)
+    tmp = np.empty_like(total)
+    for axis in range(3):
+        for a in (total, count):
+            _box_sum_along(a, axis, r, tmp)
+            a[...] = tmp
+    return np.divide(total, count, out=np.zeros_like(total), where=count > 0.0)
+
+
+@kernel(parallel=True)
+def _surface_points(phi, beside, gbar, abar, h, tol, d, cp, nrm, d2, cp2, nrm2):
     """Cells with any of their 26 neighbours of the other sign or 0 (``beside``) get d = |φ| / |∇φ| (in
     cells; the sub-cell fix of Russo & Smereka 2000), or d = |φ| unchanged where |∇φ| is within ``tol``
-    of 1 or within the curvature's allowance (KEEP_CURV; none if ``tol`` is 0): already a distance,
-    which redistancing again must not move. Such a cell also gets the closest point cp = x - d n
-    (index space; cp[e] its coordinate e) and the unit normal n = ∇φ / |∇φ| (nrm[:3]; nrm[3] the
-    curvature of its patch); all other cells get d = +inf (and cp, nrm are
-    left as they were: nothing reads them where d is inf). Written to both (d, cp, nrm) and (d2, cp2,
-    nrm2), the two buffers of the closest-point passes."""
+    of 1 or within the curvature's ``_allowance`` (none if ``tol`` is 0): already a distance, which
+    redistancing again must not move. With the slopes averaged around each cell (``gbar``, and the
+    allowances ``abar``; empty for the cell's own) the rule is continuous instead:
+        d = |φ| / (1 + e),   e = sign(x) min(|x|, 2 max(|x| - a, 0)),   x = ḡ / h - 1,
+    kept within the allowance a, rescaled to the mean slope beyond twice it (e = x where a < 0), so that
+    the cells on both sides of a crossing scale alike and it stays where it was. Such a cell also gets
+    the closest point cp = x - d n (index space; cp[e] its coordinate e) and the unit normal
+    n = ∇φ / |∇φ| (nrm[:3]; nrm[3] the curvature of its patch); all other cells get d = +inf (and cp,
+    nrm are left as they were: nothing reads them where d is inf). Written to both (d, cp, nrm) and
+    (d2, cp2, nrm2), the two buffers of the closest-point passes."""
     nx, ny, nz = phi.shape
+    mean = gbar.shape[0] == nx
     for i in prange(nx):
         for j in range(ny):
             for k in range(nz):
@@ -148,37 +264,17 @@ def _surface_points(phi, beside, h, tol, d, cp, nrm, d2, cp2, nrm2):
                     continue
                 if not beside[i, j, k]:
                     continue
-                hm = i > 0
-                hp = i < nx - 1
-                pm = phi[i - 1, j, k] if hm else p
-                pp = phi[i + 1, j, k] if hp else p
-                cx, rx, mx = _diff(pm, p, pp, hm, hp)
-                s2 = (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0  # squared second differences, 0 at a wall
-                hm = j > 0
-                hp = j < ny - 1
-                pm = phi[i, j - 1, k] if hm else p
-                pp = phi[i, j + 1, k] if hp else p
-                cy, ry, my = _diff(pm, p, pp, hm, hp)
-                s2 += (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0
-                hm = k > 0
-                hp = k < nz - 1
-                pm = phi[i, j, k - 1] if hm else p
-                pp = phi[i, j, k + 1] if hp else p
-                cz, rz, mz = _diff(pm, p, pp, hm, hp)
-                s2 += (pp - 2.0 * p + pm) ** 2 if hm and hp else 0.0
-                g = math.sqrt(rx + ry + rz)  # |∇φ| h
+                g, cx, cy, cz, cn, s2 = _slope_and_normal(phi, i, j, k)
                 if g == 0.0:
                     continue  # flat around a corner crossing: left to the propagation
-                c2 = cx * cx + cy * cy + cz * cz
-                if c2 < 1e-6 * g * g:
-                    cx, cy, cz = mx, my, mz  # a perfect kink: the normal from one-sided differences
-                    c2 = cx * cx + cy * cy + cz * cz
-                cn = math.sqrt(c2)
-                # already a distance if |∇φ| is 1 to within the tolerance, or to within what the stencil
-                # itself reads off an exact distance at this curvature (KEEP_CURV Σ (∂²φ/∂a²)², cells),
-                # up to the curvature KMAX that a patch resolves (beyond: a kink, not a curved distance)
-                keep = tol > 0.0 and abs(g - h) <= max(tol, min(KEEP_CURV * s2 / (h * h), KEEP_CURV_MAX)) * h
-                dist = abs(p) / h if keep else abs(p) / g
+                if mean:
+                    x = gbar[i, j, k] / h - 1.0
+                    a = abar[i, j, k]
+                    e = x if a < 0.0 else math.copysign(min(abs(x), 2.0 * max(abs(x) - a, 0.0)), x)
+                    dist = abs(p) / h / (1.0 + e)
+                else:
+                    keep = tol > 0.0 and abs(g - h) <= _allowance(tol, s2, h) * h
+                    dist = abs(p) / h if keep else abs(p) / g
                 sd = dist if p > 0.0 else -dist
                 kap = 0.0
                 if 0 < i < nx - 1 and 0 < j < ny - 1 and 0 < k < nz - 1:
@@ -337,14 +433,15 @@ def _signed_value(phi, value, out):
                 out[i, j, k] = -value if phi[i, j, k] < 0.0 else value
 
 
-def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, tol: float, out: np.ndarray) -> None:
+def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, tol: float, slope_reach: int,
+                      out: np.ndarray) -> None:
     """Redistance ``phi`` (a C-contiguous block) into ``out`` (its shape; may be a view)."""
     d, d2 = np.empty_like(phi), np.empty_like(phi)
     # one array per coordinate ((3,) + shape, not shape + (3,)), so that the passes' loops over k read
     # each coordinate of consecutive cells from consecutive addresses and vectorise
     cp, cp2 = np.empty((3,) + phi.shape), np.empty((3,) + phi.shape)
     nrm, nrm2 = np.empty((4,) + phi.shape), np.empty((4,) + phi.shape)  # unit normal and sphere curvature (1/cells)
-    _interface_points(phi, h, tol, d, cp, nrm, d2, cp2, nrm2)
+    _interface_points(phi, h, tol, slope_reach, d, cp, nrm, d2, cp2, nrm2)
     frozen = d < np.inf
     # closest points over the band (or out to NEAR_CELLS without one), by Jacobi passes over the
     # cells that can get one
@@ -380,7 +477,7 @@ def _redistance_block(phi: np.ndarray, h: float, cap: float, max_rounds: int, to
 
 def redistance(
     phi: np.ndarray, dx: float, width: float | None = None, max_rounds: int = 6, keep_tol: float = KEEP_TOL,
-    out: np.ndarray | None = None,
+    out: np.ndarray | None = None, slope_reach: int = 0,
 ) -> np.ndarray:
     """Signed distance (m) with the zero crossing of ``phi`` (nx, ny, nz).
 
@@ -388,7 +485,9 @@ def redistance(
     the surface grown by the band is computed. Without it the whole grid is filled; ``max_rounds``
     bounds the rounds of fast sweeping beyond NEAR_CELLS (it stops earlier once converged). Interface
     cells where |∇φ| is within ``keep_tol`` of 1, or within the curvature's allowance (KEEP_CURV), keep
-    their values (``keep_tol`` 0 rescales them all). A grid without a zero crossing is returned as
+    their values (``keep_tol`` 0 rescales them all). ``slope_reach`` > 0 rescales each interface cell by
+    the mean slope of the interface cells within that many cells (``_surface_points``; SLOPE_REACH for
+    the plain level set), not its own. A grid without a zero crossing is returned as
     ±``width`` (±inf without a width) with φ's sign.
 
     ``out``: the C-contiguous float64 array of φ's shape to write the result into instead of a new
@@ -408,7 +507,7 @@ def redistance(
     if not in_place and np.may_share_memory(out, phi):
         raise ValueError("out must be phi itself or share no memory with it")
     if cap == np.inf:
-        _redistance_block(phi.copy() if in_place else phi, h, cap, max_rounds, float(keep_tol), out)
+        _redistance_block(phi.copy() if in_place else phi, h, cap, max_rounds, float(keep_tol), int(slope_reach), out)
         return out
     box = crossing_box(phi, int(np.ceil(cap)) + 2)
     block = None
@@ -418,5 +517,5 @@ def redistance(
         block = block.copy() if in_place else np.ascontiguousarray(block)
     _signed_value(phi, cap * h, out)  # elementwise, so in place too
     if block is not None:
-        _redistance_block(block, h, cap, max_rounds, float(keep_tol), out[box])
+        _redistance_block(block, h, cap, max_rounds, float(keep_tol), int(slope_reach), out[box])
     return out

@@ -9,7 +9,8 @@ One substep of ``WaterSolver.step(dt)`` reads like the method (Enright, Marschne
                        φ reads air
     3. surface         the particle level set: advect the particles (those leaving by an open top
                        are dropped), correct φ, reseed (pls.py); or
-                       plain level set; φ is redistanced every ``redistance_interval`` substeps
+                       plain level set; φ is redistanced every ``redistance_interval`` substeps,
+                       each surface cell rescaled by the mean slope around it (redistancing.py)
     4. body force      u ← u - g dt ê_up on the faces of the new water cells
     5. project         ∇·u = c in the water, p = 0 on the surface (ghost fluid), u·n = 0 on the walls
                        (pressure.py); c is the volume control's source (volume.py: a PI controller
@@ -46,7 +47,7 @@ from numba import prange
 
 from bubblebatch.jit import kernel
 
-from . import advect, flip, forcing, levelset, pls, pressure, sampling
+from . import advect, flip, forcing, levelset, pls, pressure, redistancing, sampling
 from .volume import VolumeControl, top_outflow
 from .scratch import Recycled, Scratch
 from .extrapolate import DIV_FREE_BAND, extrapolate_velocity, layers_for
@@ -422,7 +423,9 @@ class WaterSolver:
             escaped = self.pls.last_escaped
             self.pls.reseed(phi)
         elif redist and self.flip is None:
-            phi = levelset.redistance(phi, h, width=s.redistance_band * h or None, out=phi)  # advection's new array
+            # the plain level set: each surface cell rescaled by the mean slope around it (redistancing.SLOPE_REACH)
+            phi = levelset.redistance(phi, h, width=s.redistance_band * h or None, out=phi,
+                                      slope_reach=redistancing.SLOPE_REACH)  # advection's new array
             if probe is not None:
                 probe("redistance", phi)
         t3 = time.perf_counter()

@@ -17,7 +17,8 @@ from bubblebatch.water.levelset import (
 )
 from bubblebatch.water.advect import advect_scalar
 from bubblebatch.water.grid import dilate_cells, mask_rows
-from bubblebatch.water.redistancing import KEEP_CURV, KEEP_CURV_MAX, _carry_rows, _interface_points, _patch_distance
+from bubblebatch.water.redistancing import (KEEP_CURV, KEEP_CURV_MAX, SLOPE_REACH, _carry_rows, _interface_points,
+                                            _patch_distance)
 from bubblebatch.water.sampling import sample_cell
 
 N = 40
@@ -67,7 +68,7 @@ def test_interface_kernel_matches_numpy_reference():
     d, d2 = np.empty_like(phi), np.empty_like(phi)
     cp, cp2 = np.empty((3,) + phi.shape), np.empty((3,) + phi.shape)  # one array per coordinate
     nrm, nrm2 = np.empty((4,) + phi.shape), np.empty((4,) + phi.shape)
-    _interface_points(phi, h, 0.0, d, cp, nrm, d2, cp2, nrm2)  # keep_tol 0: every surface cell is rescaled
+    _interface_points(phi, h, 0.0, 0, d, cp, nrm, d2, cp2, nrm2)  # keep_tol 0: every surface cell is rescaled
     frozen = sign_change_cells(phi)
     np.testing.assert_array_equal(d < np.inf, frozen)
     # both buffers of the closest-point passes get the same surface
@@ -86,7 +87,7 @@ def test_interface_kernel_matches_numpy_reference():
     # (KEEP_CURV Σ (∂²φ/∂a²)², cells, 0 along an axis at a wall, at most KEEP_CURV_MAX), are kept as they
     # are, the others rescaled
     exact = sphere_sdf((12, 11, 10), O, h, (0.6, 0.5, 0.5), 0.3)
-    _interface_points(exact, h, 0.05, d, cp, nrm, d2, cp2, nrm2)
+    _interface_points(exact, h, 0.05, 0, d, cp, nrm, d2, cp2, nrm2)
     slope = np.sqrt(sum(ref_slope2(exact, ax) for ax in range(3))) / h
     curv2 = sum(ref_second_difference2(exact, ax) for ax in range(3)) / h**2
     keep = np.abs(slope - 1.0) <= np.maximum(0.05, np.minimum(KEEP_CURV * curv2, KEEP_CURV_MAX))
@@ -97,9 +98,15 @@ def test_interface_kernel_matches_numpy_reference():
     np.testing.assert_array_equal(d[keep & frozen], (np.abs(exact) / h)[keep & frozen])
 
 
-def test_redistancing_a_doubled_sphere_restores_unit_gradient_and_keeps_the_surface():
+# each surface cell rescaled by its own slope (the particle level set's rule) or by the mean of those around
+# it (the plain level set's)
+SLOPE_RULES = pytest.mark.parametrize("slope_reach", [0, SLOPE_REACH], ids=["own-slope", "mean-slope"])
+
+
+@SLOPE_RULES
+def test_redistancing_a_doubled_sphere_restores_unit_gradient_and_keeps_the_surface(slope_reach):
     exact = sphere_sdf((N, N, N), O, DX, (0.5, 0.52, 0.47), 0.27)
-    out = redistance(2.0 * exact, DX)
+    out = redistance(2.0 * exact, DX, slope_reach=slope_reach)
     band = np.abs(exact) < 3 * DX
     frozen = sign_change_cells(exact)
     # the interface cells carry the surface: they move by a small fraction of a cell
@@ -114,25 +121,27 @@ def test_redistancing_a_doubled_sphere_restores_unit_gradient_and_keeps_the_surf
     assert np.abs(out - exact).max() < 1.5 * DX
 
 
+@SLOPE_RULES
 @pytest.mark.parametrize("centre, radius", [((0.5, 0.52, 0.47), 0.16), ((0.43, 0.51, 0.55), 0.1)])
-def test_redistancing_over_and_over_leaves_the_surface_where_it_is(centre, radius):
+def test_redistancing_over_and_over_leaves_the_surface_where_it_is(centre, radius, slope_reach):
     # radius 6.4 and 4 cells: on the smaller the slope of an exact distance is up to 10 % off 1 at some
     # surface cells; rescaled, they moved the sphere 1.1 cells and grew it 0.8 % in 20 redistances
     exact = sphere_sdf((N, N, N), O, DX, centre, radius)
-    once = redistance(exact, DX, width=5 * DX)
+    once = redistance(exact, DX, width=5 * DX, slope_reach=slope_reach)
     again = once
     for _ in range(20):
-        again = redistance(again, DX, width=5 * DX)
+        again = redistance(again, DX, width=5 * DX, slope_reach=slope_reach)
     surface = sign_change_cells(exact)
     np.testing.assert_array_equal(again[surface], once[surface])
     assert water_volume(again, DX) == pytest.approx(water_volume(once, DX), rel=1e-6)
 
 
-def test_a_tilted_plane_is_redistanced_to_a_thousandth_of_a_cell():
+@SLOPE_RULES
+def test_a_tilted_plane_is_redistanced_to_a_thousandth_of_a_cell(slope_reach):
     n = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     x = np.stack(cell_centres((16, 14, 12), O, 0.1), axis=-1)
     exact = x @ n - 0.61
-    out = redistance(3.0 * exact, 0.1, width=0.35)
+    out = redistance(3.0 * exact, 0.1, width=0.35, slope_reach=slope_reach)
     # where the closest point of the plane lies among the cell centres (the grid cannot see the plane
     # beyond its last cells, so near the walls the distance is to the part of it inside)
     foot = x - exact[..., None] * n
@@ -307,14 +316,18 @@ def test_initial_phi_of_a_union_with_no_surface_inside_the_grid_stays_finite():
     assert phi.max() == pytest.approx(0.145 - 0.148)
 
 
-@pytest.mark.xfail(strict=True, reason="open: rescaling each surface cell by its own slope moves the crossings of a "
-                   "sheet one or two cells thick into the air (+33 % here; +46 % of V0 over Enright's test at 64³). "
-                   "Rescaling by the mean slope of the surface cells within 2 cells gives +0.2 %, but loses 9.7 % of "
-                   "the 5 mm dam break without the volume control, which this inflation now offsets")
-def test_redistancing_a_stretched_sheet_does_not_move_its_surface():
+@pytest.mark.parametrize("slope_reach", [
+    pytest.param(0, marks=pytest.mark.xfail(strict=True, reason=(
+        "open: the particle level set's rule, each surface cell rescaled by its own slope, moves the crossings "
+        "of a sheet one or two cells thick into the air (+33 % here; +46 % of V0 over Enright's test at 64³). "
+        "The plain level set's mean slope gives +0.2 %, but on the particle level set it loses 9.7 % of the "
+        "5 mm dam break without the volume control, which this inflation now offsets"))),
+    SLOPE_REACH])
+def test_redistancing_a_stretched_sheet_does_not_move_its_surface(slope_reach):
     """Enright's deformation field (bench/bench_enright.py) stretches a sphere of radius 0.15 into a
     sheet one or two cells thick at 32³; over the first half period (BFECC, then redistancing, each
-    step) the redistancings together should change the volume by under 1 %."""
+    step) the redistancings together should change the volume by under 1 % (measured with the plain
+    level set's mean slope, SLOPE_REACH: +0.2 %; with each cell's own, slope_reach 0: +33 %)."""
     from bench.bench_enright import CENTRE, PERIOD, RADIUS, enright_mac
 
     n, steps = 32, 96
@@ -326,6 +339,6 @@ def test_redistancing_a_stretched_sheet_does_not_move_its_surface():
         tr = np.cos(np.pi * (step + 0.5) * dt / PERIOD)  # the field's time factor at the midpoint
         phi = advect_scalar(phi, tr * u, tr * v, tr * w, O, h, dt, "bfecc")
         before = water_volume(phi, h)
-        phi = redistance(phi, h, width=5 * h)
+        phi = redistance(phi, h, width=5 * h, slope_reach=slope_reach)
         moved += water_volume(phi, h) / before - 1.0
     assert abs(moved) < 0.01
