@@ -30,41 +30,8 @@ import numpy as np
 from numba import prange
 
 from ..jit import kernel
-from .kernels import cohesion_shape, mean_dw
+from .sph import pair_terms
 from .springs import BubbleSprings
-
-
-@kernel(inline=True)
-def cubic_ddw(r, H):
-    """d^2W/dr^2 of the cubic spline (bubblebatch.bubbles.kernels.cubic_w)."""
-    q = r / H
-    if q >= 1.0:
-        return 0.0
-    s = 48.0 / (math.pi * H * H * H * H * H)
-    if q <= 0.5:
-        return s * (6.0 * q - 2.0)
-    return s * 2.0 * (1.0 - q)
-
-
-@kernel(inline=True)
-def mean_ddw(r, Hi, Hj):
-    """(W''(r, H_i) + W''(r, H_j)) / 2; one evaluation when H_i = H_j (bubblebatch.bubbles.kernels.mean_dw)."""
-    if Hi == Hj:
-        return cubic_ddw(r, Hi)
-    return 0.5 * (cubic_ddw(r, Hi) + cubic_ddw(r, Hj))
-
-
-@kernel(inline=True)
-def cohesion_slope(r, H):
-    """dC/dr of bubblebatch.bubbles.kernels.cohesion_shape."""
-    q = r / H
-    if q >= 1.0:
-        return 0.0
-    t = (1.0 - q) * q
-    d = 64.0 * 3.0 * t * t * (1.0 - 2.0 * q) / H
-    if q <= 0.5:
-        d *= 2.0
-    return d
 
 
 @kernel(parallel="auto")
@@ -83,6 +50,7 @@ def pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, k, c_scal
     e = np.empty((indices.shape[0], 3))
     coef = np.empty((indices.shape[0], 2))
     vol = mass / rho  # V_i = m_i / rho_i, once a particle
+    inv_h = 1.0 / support
     for i in prange(n):
         vi = vol[i]
         pi = k * rho[i]
@@ -100,24 +68,17 @@ def pair_forces_and_stiffness(x, mass, rho, support, offsets, indices, k, c_scal
                 e[s, 0] = e[s, 1] = e[s, 2] = 0.0
                 coef[s, 0] = coef[s, 1] = 0.0
                 continue
-            vj = vol[j]
-            hj = support[j]
-            hij = 0.5 * (hi + hj)
-            h4 = hij * hij * hij * hij
-            vv = vi * vj
-            pp = pi + k * rho[j]
-            dw = mean_dw(r, hi, hj)
-            # phi / r, in sph.pressure_cohesion_force's own arithmetic (the same bits of force)
-            a = -vv * pp * dw / r - c_scale * vi * vj * cohesion_shape(r, hij) / h4 / r
+            # phi / r and dphi/dr in sph.pressure_cohesion_force's own arithmetic (the same bits of force)
+            inv_r = 1.0 / r
+            a, dphi = pair_terms(r, inv_r, vi * vol[j], pi + k * rho[j], hi, support[j], inv_h[i], inv_h[j], c_scale)
             f0 += a * d0
             f1 += a * d1
             f2 += a * d2
-            dphi = -vv * pp * mean_ddw(r, hi, hj) - c_scale * vv * cohesion_slope(r, hij) / h4
             kr = min(dphi, 0.0)
             kt = min(a, 0.0)
-            e[s, 0] = d0 / r
-            e[s, 1] = d1 / r
-            e[s, 2] = d2 / r
+            e[s, 0] = d0 * inv_r
+            e[s, 1] = d1 * inv_r
+            e[s, 2] = d2 * inv_r
             coef[s, 0] = kt
             coef[s, 1] = kr - kt
         f[i, 0] = f0

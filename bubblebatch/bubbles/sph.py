@@ -13,7 +13,7 @@ import numpy as np
 from numba import prange
 
 from ..jit import kernel
-from .kernels import cohesion_shape, cubic_w, mean_dw, mean_w
+from .kernels import cubic_w, mean_dw, mean_w
 
 
 @kernel(parallel="auto")
@@ -40,6 +40,58 @@ def cohesion_scale(cohesion, k, rho_rest):
     return cohesion * 2.0 * k * rho_rest * 12.0 / math.pi
 
 
+_DW = 48.0 / math.pi  # the cubic spline's W' is _DW / H^4 times a polynomial in q = r / H
+
+
+@kernel(inline=True)
+def _spline_slopes(q):
+    """The cubic spline's W' H^4 / _DW and W'' H^5 / _DW at q = r / H (bubblebatch.bubbles.kernels.cubic_dw)."""
+    if q >= 1.0:
+        return 0.0, 0.0
+    if q <= 0.5:
+        return q * (3.0 * q - 2.0), 6.0 * q - 2.0
+    t = 1.0 - q
+    return -t * t, 2.0 * t
+
+
+@kernel(inline=True)
+def _cohesion_and_slope(q):
+    """The cohesion spline C (bubblebatch.bubbles.kernels.cohesion_shape) and dC/dq at q = r / H."""
+    if q >= 1.0:
+        return 0.0, 0.0
+    t = (1.0 - q) * q
+    c = t * t * t
+    d = 64.0 * 3.0 * t * t * (1.0 - 2.0 * q)
+    if q <= 0.5:
+        c = 2.0 * c - 1.0 / 64.0
+        d *= 2.0
+    return 64.0 * c, d
+
+
+@kernel(inline=True)
+def pair_terms(r, inv_r, vv, pp, hi, hj, inv_hi, inv_hj, c_scale):
+    """One pair of eq. (3) + cohesion at distance r > 0: (phi / r, dphi/dr), with the pair's force on i
+    phi(r) (x_i - x_j)/r, phi = -V_i V_j (P_i + P_j)(W'(r, H_i) + W'(r, H_j))/2 - c_scale V_i V_j C(r, H_ij)/H_ij^4
+    (vv = V_i V_j, pp = P_i + P_j, inv_r = 1/r and inv_h = 1/H given, H_ij the mean support; N/m and N/m).
+    Divisions are hoisted: q = r / H as r (1/H), one evaluation where H_i = H_j."""
+    qi = r * inv_hi
+    dwi, ddwi = _spline_slopes(qi)
+    s4 = inv_hi * inv_hi * inv_hi * inv_hi
+    dw = _DW * s4 * dwi
+    ddw = _DW * s4 * inv_hi * ddwi
+    inv_hij = inv_hi
+    if hj != hi:
+        s4j = inv_hj * inv_hj * inv_hj * inv_hj
+        dwj, ddwj = _spline_slopes(r * inv_hj)
+        dw = 0.5 * (dw + _DW * s4j * dwj)
+        ddw = 0.5 * (ddw + _DW * s4j * inv_hj * ddwj)
+        inv_hij = 2.0 / (hi + hj)
+    c, dc = _cohesion_and_slope(r * inv_hij)
+    h4inv = inv_hij * inv_hij * inv_hij * inv_hij
+    cs = c_scale * vv * h4inv
+    return (-vv * pp * dw - cs * c) * inv_r, -vv * pp * ddw - cs * dc * inv_hij
+
+
 @kernel(parallel="auto")
 def pressure_cohesion_force(x, mass, rho, support, offsets, indices, k, cohesion, rho_rest):
     """Eq. (3) of Kim et al. 2012 plus a pairwise cohesion pull; returns (n, 3) forces in N.
@@ -55,6 +107,7 @@ def pressure_cohesion_force(x, mass, rho, support, offsets, indices, k, cohesion
     # pair at rest spacing, so a packed bubble is near equilibrium.
     c_scale = cohesion_scale(cohesion, k, rho_rest)
     vol = mass / rho  # V_i = m_i / rho_i, once a particle
+    inv_h = 1.0 / support
     for i in prange(n):
         vi = vol[i]
         pi = k * rho[i]
@@ -70,14 +123,7 @@ def pressure_cohesion_force(x, mass, rho, support, offsets, indices, k, cohesion
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if r <= 0.0:
                 continue
-            vj = vol[j]
-            hj = support[j]
-            # (grad W(x_ij, H_i) + grad W(x_ij, H_j)) / 2 = g * (x_i - x_j) / r
-            g = mean_dw(r, hi, hj)
-            a = -vi * vj * (pi + k * rho[j]) * g / r
-            hij = 0.5 * (hi + hj)
-            c = c_scale * vi * vj * cohesion_shape(r, hij) / (hij * hij * hij * hij) / r
-            a -= c  # pull toward j: along (x_j - x_i) = -(d0, d1, d2)
+            a, _ = pair_terms(r, 1.0 / r, vi * vol[j], pi + k * rho[j], hi, support[j], inv_h[i], inv_h[j], c_scale)
             f0 += a * d0
             f1 += a * d1
             f2 += a * d2
