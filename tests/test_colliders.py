@@ -131,3 +131,25 @@ colliders = ["{tmp_path / 'block.stl'}"]
     # 8 cells across, a grid this coarse drifts by a few per cent: after these 60 substeps, measured
     # 0.957 V0 with the block and 1.016 V0 without it (the cut cells at its faces lose water); held to 6 %
     assert abs(s.water_volume() / v0 - 1) < 0.06
+
+
+def test_domain_walls_hold_particles_a_radius_inside_and_stop_them_going_out():
+    """bubbles.collide.walls against its definition in numpy: clamp each coordinate into
+    [lo + r, hi - r] and zero the velocity component that points out of the wall it crossed."""
+    from bubblebatch.bubbles.collide import walls
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-0.1, 1.1, (5000, 3))
+    v = rng.normal(size=(5000, 3))
+    r = rng.uniform(0.0, 0.05, 5000)
+    lo, hi = np.zeros(3), np.array([1.0, 0.8, 0.04])  # z narrower than some particles' diameters
+    low, high = lo + r[:, None], hi - r[:, None]
+    below, above = x < low, x > high
+    want_x = np.minimum(np.maximum(x, low), high)
+    want_v = v.copy()
+    want_v[below & (v < 0)] = 0.0
+    want_v[above & (want_v > 0)] = 0.0
+    walls(x, v, r, lo, hi)
+    np.testing.assert_array_equal(x, want_x)
+    np.testing.assert_array_equal(v, want_v)
+    assert below.any() and above.any()

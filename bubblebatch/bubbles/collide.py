@@ -1,6 +1,7 @@
 """Bubble particles against static colliders (model.colliders): a particle closer to a collider than
 its radius is moved out along the distance gradient until it touches, and the part of its velocity
-into the collider is removed, so bubbles slide along the surface (no friction).
+into the collider is removed, so bubbles slide along the surface (no friction). The domain's walls
+(``walls``) hold particles a radius inside the box the same way.
 """
 
 from __future__ import annotations
@@ -14,6 +15,24 @@ from bubblebatch.jit import kernel
 
 from ..model.colliders import Colliders
 from ..water.sampling import trilerp
+
+
+@kernel
+def walls(x, v, radius, lo, hi):
+    """Particles a radius inside the box lo..hi (m): a coordinate past a wall is set on it, and the
+    velocity into that wall (m/s) is removed."""
+    for p in range(x.shape[0]):
+        for a in range(3):
+            low = lo[a] + radius[p]
+            high = hi[a] - radius[p]
+            below = x[p, a] < low
+            above = x[p, a] > high
+            if below or above:
+                x[p, a] = min(max(x[p, a], low), high)
+            if below and v[p, a] < 0.0:
+                v[p, a] = 0.0
+            if above and v[p, a] > 0.0:
+                v[p, a] = 0.0
 
 
 @kernel(parallel=True)

@@ -29,7 +29,7 @@ from ..model.particles import AirParticles
 from ..model.stage import StepControl
 from ..model.state import SimState, next_substep
 from ..model.water_field import WaterField
-from . import clusters, emit, neighbours, sph
+from . import clusters, collide, emit, neighbours, sph
 from .forces import DragReaction, ForceContext, ForceTerm
 from .kernels import SUPPORT_PER_RADIUS
 from .springs import BubbleSprings
@@ -225,7 +225,7 @@ class BubbleStage:
                 p.v[:] += sph.viscosity_exchange(p.x, p.v, c.mass, c.rho, c.support, c.nbrs.offsets, c.nbrs.indices,
                                                  min(1.0, visc * dt))
             p.x[:] += dt * p.v
-            self._walls(p)
+            collide.walls(p.x, p.v, p.radius, self.lo, self.hi)  # solid domain walls
             if self.contact is not None:
                 self.contact.push_out(p.x, p.v, p.radius)
             t0 = fc.clock("integrate", t0)
@@ -237,15 +237,6 @@ class BubbleStage:
         self._prep = None
         self._emit(state, dt, t)
 
-    def _walls(self, p: AirParticles) -> None:
-        """Solid domain walls: particles stay a radius inside, and lose the velocity into the wall."""
-        lo = self.lo[None, :] + p.radius[:, None]
-        hi = self.hi[None, :] - p.radius[:, None]
-        below, above = p.x < lo, p.x > hi
-        if below.any() or above.any():
-            p.x[:] = np.minimum(np.maximum(p.x, lo), hi)
-            p.v[below & (p.v < 0)] = 0.0
-            p.v[above & (p.v > 0)] = 0.0
 
     def _burst(self, state: SimState, rel: clusters.Relabel) -> None:
         if not self.b["burst"]:
