@@ -41,23 +41,6 @@ def cubic_dw(r, H):
 
 
 @kernel(inline=True)
-def mean_w(r, Hi, Hj):
-    """(W(r, H_i) + W(r, H_j)) / 2, the symmetrised kernel of adaptive SPH; one evaluation when H_i = H_j,
-    where the mean is W(r, H_i) exactly."""
-    if Hi == Hj:
-        return cubic_w(r, Hi)
-    return 0.5 * (cubic_w(r, Hi) + cubic_w(r, Hj))
-
-
-@kernel(inline=True)
-def mean_dw(r, Hi, Hj):
-    """(W'(r, H_i) + W'(r, H_j)) / 2, the symmetrised gradient's magnitude; one evaluation when H_i = H_j."""
-    if Hi == Hj:
-        return cubic_dw(r, Hi)
-    return 0.5 * (cubic_dw(r, Hi) + cubic_dw(r, Hj))
-
-
-@kernel(inline=True)
 def cohesion_shape(r, H):
     """Akinci et al. (2013) cohesion spline normalised to a peak of 1 at r = H/2.
 

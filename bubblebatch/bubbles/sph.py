@@ -13,7 +13,7 @@ import numpy as np
 from numba import prange
 
 from ..jit import kernel
-from .kernels import cubic_w, mean_dw, mean_w
+from .kernels import cubic_dw, cubic_w
 
 
 @kernel(parallel="auto")
@@ -154,7 +154,8 @@ def viscosity_exchange(x, v, mass, rho, support, offsets, indices, strength):
             d1 = x[i, 1] - x[j, 1]
             d2 = x[i, 2] - x[j, 2]
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            w = mean_w(r, hi, support[j])
+            hj = support[j]
+            w = cubic_w(r, hi) if hj == hi else 0.5 * (cubic_w(r, hi) + cubic_w(r, hj))  # exact where equal
             c = strength * 2.0 * mass[j] / (mass[i] + mass[j]) * (0.5 * (vol[i] + vol[j])) * w
             a0 += c * (v[j, 0] - v[i, 0])
             a1 += c * (v[j, 1] - v[i, 1])
@@ -184,7 +185,8 @@ def vorticity(x, v, mass, rho, support, offsets, indices):
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if r <= 0.0:
                 continue
-            g = mean_dw(r, hi, support[j]) / r * mass[j] / rho[j]
+            hj = support[j]
+            g = (cubic_dw(r, hi) if hj == hi else 0.5 * (cubic_dw(r, hi) + cubic_dw(r, hj))) / r * mass[j] / rho[j]
             g0, g1, g2 = g * d0, g * d1, g * d2
             u0 = v[j, 0] - v[i, 0]
             u1 = v[j, 1] - v[i, 1]
@@ -219,7 +221,8 @@ def vorticity_confinement(x, omega, mass, rho, support, offsets, indices, epsilo
             if r <= 0.0:
                 continue
             wj = math.sqrt(omega[j, 0] ** 2 + omega[j, 1] ** 2 + omega[j, 2] ** 2)
-            g = mean_dw(r, hi, support[j]) / r * mass[j] / rho[j] * (wj - wi)
+            hj = support[j]
+            g = (cubic_dw(r, hi) if hj == hi else 0.5 * (cubic_dw(r, hi) + cubic_dw(r, hj))) / r * mass[j] / rho[j] * (wj - wi)
             e0 += g * d0
             e1 += g * d1
             e2 += g * d2
