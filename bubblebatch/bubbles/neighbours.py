@@ -66,11 +66,14 @@ def _build_table(x, inv_cell, mask):
 
 
 @kernel(parallel="auto")
-def _query(xs, hs, cs, order, start, mask, reach, buffer, counts):
+def _query(xs, hs, cs, order, start, mask, reach, sort, buffer, counts, x, mass, rho):
     """Fill row i of ``buffer`` (capacity buffer.shape[1]) with the j != i closer than max(H_i, H_j) + reach,
     sorted by j (insertion as found: rows hold a few dozen entries), so that a row's order depends only on
     which pairs it holds; counts[i] is their number, which may exceed the capacity (the caller then
-    retries with a larger buffer).
+    retries with a larger buffer). Without ``sort`` rows keep the order the cells are visited in (27
+    cells in z, y, x order, each bucket's particles in particle order). With ``mass`` of length n (and
+    ``reach`` 0), rho[i] = m_i W(0, H_i) + the sum over the finished row, in its order, of m_j W(r_ij, H_i),
+    from the positions ``x`` in particle order (``_within``'s terms: the same bits for the same row).
     xs, hs, cs: positions, supports and cells in bucket order, so a bucket is read contiguously.
     A cell at a time: the candidates in the 27 cells around it are gathered once and tested for each of the
     cell's particles. Parallel over buckets (a hash collision puts several cells in one; they are taken in
@@ -78,6 +81,7 @@ def _query(xs, hs, cs, order, start, mask, reach, buffer, counts):
     """
     cap = buffer.shape[1]
     nb = start.shape[0] - 1
+    with_density = mass.shape[0] == xs.shape[0]
     for b in prange(nb):
         for lead in range(start[b], start[b + 1]):
             cx0, cy0, cz0 = cs[lead, 0], cs[lead, 1], cs[lead, 2]
@@ -124,12 +128,21 @@ def _query(xs, hs, cs, order, start, mask, reach, buffer, counts):
                             continue
                         if k < cap:  # insertion into the row, sorted by j
                             u = k
-                            while u > 0 and buffer[i, u - 1] > j:
+                            while sort and u > 0 and buffer[i, u - 1] > j:
                                 buffer[i, u] = buffer[i, u - 1]
                                 u -= 1
                             buffer[i, u] = j
                         k += 1
                 counts[i] = k
+                if with_density and k <= cap:
+                    acc = mass[i] * cubic_w(0.0, hi)
+                    for u in range(k):
+                        j = buffer[i, u]
+                        d0 = x[j, 0] - x[i, 0]
+                        d1 = x[j, 1] - x[i, 1]
+                        d2 = x[j, 2] - x[i, 2]
+                        acc += mass[j] * cubic_w(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), hi)
+                    rho[i] = acc
 
 
 @kernel(parallel="auto")
@@ -209,9 +222,11 @@ DEFAULT_CAPACITY = 64
 SKIN_FRACTION = 0.3  # NeighbourList's skin over the largest support: ~4-5 substeps a search at paper scale
 
 
-def _candidates(x: np.ndarray, support: np.ndarray, reach: float, capacity: int) -> tuple[np.ndarray, np.ndarray]:
-    """CSR rows (offsets, indices) of the j != i closer than max(H_i, H_j) + reach, each sorted by j (one
-    search pass into fixed-capacity rows; a row that overflows makes one retry with room for the largest)."""
+def _candidates(x: np.ndarray, support: np.ndarray, reach: float, capacity: int, sort: bool = True,
+                mass: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """CSR rows (offsets, indices) of the j != i closer than max(H_i, H_j) + reach, each sorted by j unless
+    ``sort`` is False (one search pass into fixed-capacity rows; a row that overflows makes one retry with
+    room for the largest), and with ``mass`` (reach 0) the density over them."""
     n = len(x)
     cell = float(support.max()) + reach
     table = 1 << max(4, int(2 * n - 1).bit_length())
@@ -219,15 +234,17 @@ def _candidates(x: np.ndarray, support: np.ndarray, reach: float, capacity: int)
     xs, hs, cs = x[order], support[order], cells[order]
     counts = np.empty(n, np.int64)
     buffer = np.empty((n, capacity), np.int64)
-    _query(xs, hs, cs, order, start, table - 1, reach, buffer, counts)
+    m = np.zeros(0) if mass is None else np.ascontiguousarray(mass, float)
+    rho = np.empty(len(m))
+    _query(xs, hs, cs, order, start, table - 1, reach, sort, buffer, counts, x, m, rho)
     if counts.max() > capacity:
         buffer = np.empty((n, int(counts.max())), np.int64)
-        _query(xs, hs, cs, order, start, table - 1, reach, buffer, counts)
+        _query(xs, hs, cs, order, start, table - 1, reach, sort, buffer, counts, x, m, rho)
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     indices = np.empty(offsets[-1], np.int64)
     _copy_rows(buffer, counts, offsets, indices)
-    return offsets, indices
+    return offsets, indices, None if mass is None else rho
 
 
 def _rows_within(x: np.ndarray, support: np.ndarray, cand_offsets: np.ndarray, cand_indices: np.ndarray,
@@ -259,8 +276,7 @@ def find_neighbours(x: np.ndarray, support: np.ndarray, capacity: int = DEFAULT_
     density when ``mass`` (kg) is given."""
     if len(x) == 0:
         return Neighbours(np.zeros(1, np.int64), np.zeros(0, np.int64), None if mass is None else np.zeros(0))
-    offsets, indices = _candidates(x, support, 0.0, capacity)
-    return _rows_within(x, support, offsets, indices, mass)
+    return Neighbours(*_candidates(x, support, 0.0, capacity, True, mass))
 
 
 class NeighbourList:
@@ -285,13 +301,21 @@ class NeighbourList:
             return False
         return 2.0 * _drift(x, self._x0) <= 0.999 * self._skin  # margin for the rounding of the tests
 
-    def find(self, x: np.ndarray, support: np.ndarray, pid: np.ndarray, mass: np.ndarray | None = None) -> Neighbours:
-        """``find_neighbours(x, support, mass=mass)``, from the kept candidates when they still hold every pair."""
+    def find(self, x: np.ndarray, support: np.ndarray, pid: np.ndarray, mass: np.ndarray | None = None,
+             churn: bool = False) -> Neighbours:
+        """``find_neighbours(x, support, mass=mass)``, from the kept candidates when they still hold every pair.
+        With ``churn`` (particles are being added, so a list would not be kept) one search without a skin
+        and with rows in the cells' order, nothing kept: the caller must set it from what the state and
+        shot alone decide (the substep's frame), so that a resumed run makes the same choice."""
         if len(x) == 0:
             return find_neighbours(x, support, mass=mass)
+        if churn:
+            self._cand = self._x0 = self._pid = None
+            self.searches += 1
+            return Neighbours(*_candidates(x, support, 0.0, self._capacity, False, mass))
         if not self._current(x, support, pid):
             self._skin = self.skin_fraction * float(support.max())
-            self._cand = _candidates(x, support, self._skin, self._capacity)
+            self._cand = _candidates(x, support, self._skin, self._capacity)[:2]
             self._capacity = capacity_for(self._cand[0])
             self._x0, self._pid, self._support = x.copy(), pid.copy(), support.copy()
             self.searches += 1

@@ -109,7 +109,9 @@ class BubbleStage:
         fc = self._frame
         support = SUPPORT_PER_RADIUS * p.radius
         mass = self.w["air_density"] * p.volume
-        nbrs = self._nbrs.find(p.x, support, p.pid, mass=mass)  # and the density
+        shot = self.cfg["shot"]
+        emitting = any(em.active(state.clock.frame + 1, shot["frame_start"], shot["frame_end"]) for em in self.emitters)
+        nbrs = self._nbrs.find(p.x, support, p.pid, mass=mass, churn=emitting)  # and the density
         rho = nbrs.density
         t0 = fc.clock("neighbours", t0)
         comp, nc = clusters.connected_components(p.x, support, nbrs.offsets, nbrs.indices, clusters.LINK_FRACTION) \
