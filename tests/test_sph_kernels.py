@@ -157,6 +157,25 @@ def test_kept_neighbour_lists_are_a_fresh_search_bit_for_bit(skin):
         assert 3 <= lists.searches <= 0.4 * steps
 
 
+def test_a_search_while_particles_are_added_keeps_nothing_and_sums_the_density_over_its_own_rows():
+    """NeighbourList.find(churn=True): the same pairs as find_neighbours, rows in the cells' order, the
+    density of exactly those rows (sph.density's bits), and no list kept for the next call."""
+    x = block(1e-3, 7, jitter=0.3, seed=8)
+    support = np.full(len(x), 2e-3)
+    support[::4] = 2.7e-3
+    mass = np.linspace(1e-9, 2e-9, len(x))
+    lists = neighbours.NeighbourList()
+    nb = lists.find(x, support, np.arange(len(x)), mass=mass, churn=True)
+    ref = neighbours.find_neighbours(x, support, mass=mass)
+    np.testing.assert_array_equal(nb.offsets, ref.offsets)
+    assert all(set(nb.row(i).tolist()) == set(ref.row(i).tolist()) for i in range(len(x)))
+    assert any(not np.array_equal(nb.row(i), ref.row(i)) for i in range(len(x)))  # not sorted
+    np.testing.assert_array_equal(nb.density, sph.density(x, mass, support, nb.offsets, nb.indices))
+    np.testing.assert_allclose(nb.density, ref.density, rtol=1e-14)
+    lists.find(x, support, np.arange(len(x)), mass=mass)
+    assert lists.searches == 2
+
+
 def test_kept_neighbour_lists_search_again_before_a_pair_could_be_missed():
     """Two particles approaching each other head on, each by a fifth of the skin a step: the kept rows
     never miss the pair that comes within reach (the displacement bound, not the drift, decides)."""
