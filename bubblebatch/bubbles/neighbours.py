@@ -146,16 +146,6 @@ def _query(xs, hs, cs, order, start, mask, reach, sort, buffer, counts, x, mass,
 
 
 @kernel(parallel="auto")
-def _copy_rows(buffer, counts, offsets, indices):
-    """Row i of ``buffer`` (its first counts[i] entries) into indices[offsets[i]:offsets[i + 1]]."""
-    n = buffer.shape[0]
-    for i in prange(n):
-        o = offsets[i]
-        for k in range(counts[i]):
-            indices[o + k] = buffer[i, k]
-
-
-@kernel(parallel="auto")
 def _within(x, support, cand_offsets, cand_indices, mass, kept, counts, rho):
     """Of each candidate row, the j with |x_i - x_j| < max(H_i, H_j), in the row's order, into
     kept[cand_offsets[i]:]; counts[i] is their number. With ``mass`` of length n, rho[i] = m_i W(0, H_i) +
@@ -187,13 +177,14 @@ def _within(x, support, cand_offsets, cand_indices, mass, kept, counts, rho):
 
 
 @kernel(parallel="auto")
-def _compact(kept, cand_offsets, counts, offsets, indices):
+def _compact(src, starts, counts, offsets, indices):
+    """Row i, the counts[i] entries of ``src`` from starts[i] on, into indices[offsets[i]:offsets[i + 1]]."""
     n = counts.shape[0]
     for i in prange(n):
         o = offsets[i]
-        c = cand_offsets[i]
+        c = starts[i]
         for k in range(counts[i]):
-            indices[o + k] = kept[c + k]
+            indices[o + k] = src[c + k]
 
 
 @kernel
@@ -243,7 +234,7 @@ def _candidates(x: np.ndarray, support: np.ndarray, reach: float, capacity: int,
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     indices = np.empty(offsets[-1], np.int64)
-    _copy_rows(buffer, counts, offsets, indices)
+    _compact(buffer.reshape(-1), np.arange(n, dtype=np.int64) * buffer.shape[1], counts, offsets, indices)
     return offsets, indices, None if mass is None else rho
 
 
@@ -295,9 +286,7 @@ class NeighbourList:
         self._skin = 0.0
 
     def _current(self, x: np.ndarray, support: np.ndarray, pid: np.ndarray) -> bool:
-        if self._cand is None or len(x) != len(self._x0):
-            return False
-        if not (np.array_equal(pid, self._pid) and np.array_equal(support, self._support)):
+        if self._cand is None or not (np.array_equal(pid, self._pid) and np.array_equal(support, self._support)):
             return False
         return 2.0 * _drift(x, self._x0) <= 0.999 * self._skin  # margin for the rounding of the tests
 

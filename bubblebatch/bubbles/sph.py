@@ -185,8 +185,7 @@ def vorticity(x, v, mass, rho, support, offsets, indices):
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if r <= 0.0:
                 continue
-            hj = support[j]
-            g = (cubic_dw(r, hi) if hj == hi else 0.5 * (cubic_dw(r, hi) + cubic_dw(r, hj))) / r * mass[j] / rho[j]
+            g = 0.5 * (cubic_dw(r, hi) + cubic_dw(r, support[j])) / r * mass[j] / rho[j]
             g0, g1, g2 = g * d0, g * d1, g * d2
             u0 = v[j, 0] - v[i, 0]
             u1 = v[j, 1] - v[i, 1]
@@ -221,8 +220,7 @@ def vorticity_confinement(x, omega, mass, rho, support, offsets, indices, epsilo
             if r <= 0.0:
                 continue
             wj = math.sqrt(omega[j, 0] ** 2 + omega[j, 1] ** 2 + omega[j, 2] ** 2)
-            hj = support[j]
-            g = (cubic_dw(r, hi) if hj == hi else 0.5 * (cubic_dw(r, hi) + cubic_dw(r, hj))) / r * mass[j] / rho[j] * (wj - wi)
+            g = 0.5 * (cubic_dw(r, hi) + cubic_dw(r, support[j])) / r * mass[j] / rho[j] * (wj - wi)
             e0 += g * d0
             e1 += g * d1
             e2 += g * d2

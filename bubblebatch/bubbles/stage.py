@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.colliders import Colliders
-from ..model.particles import AirParticles
 from ..model.stage import StepControl
 from ..model.state import SimState, next_substep
 from ..model.water_field import WaterField

@@ -129,7 +129,7 @@ def _interface_points(phi, h, tol, slope_reach, d, cp, nrm, d2, cp2, nrm2):
     g, allowance = np.empty(phi.shape), np.empty(phi.shape)
     _surface_slopes(phi, beside, h, tol, g, allowance)
     gbar = _box_mean_of_positive(g, slope_reach)
-    abar = _box_mean_of_positive(allowance, slope_reach) if tol > 0.0 else np.full(phi.shape, -1.0)
+    abar = _box_mean_of_positive(allowance, slope_reach) if tol > 0.0 else gbar  # not read with tol 0
     _surface_points(phi, beside, gbar, abar, h, tol, d, cp, nrm, d2, cp2, nrm2)
 
 
@@ -239,8 +239,8 @@ def _surface_points(phi, beside, gbar, abar, h, tol, d, cp, nrm, d2, cp2, nrm2):
     redistancing again must not move. With the slopes averaged around each cell (``gbar``, and the
     allowances ``abar``; empty for the cell's own) the rule is continuous instead:
         d = |φ| / (1 + e),   e = sign(x) min(|x|, 2 max(|x| - a, 0)),   x = ḡ / h - 1,
-    kept within the allowance a, rescaled to the mean slope beyond twice it (e = x where a < 0), so that
-    the cells on both sides of a crossing scale alike and it stays where it was. Such a cell also gets
+    kept within the allowance a, rescaled to the mean slope beyond twice it (e = x where ``tol`` is 0),
+    so that the cells on both sides of a crossing scale alike and it stays where it was. Such a cell also gets
     the closest point cp = x - d n (index space; cp[e] its coordinate e) and the unit normal
     n = ∇φ / |∇φ| (nrm[:3]; nrm[3] the curvature of its patch); all other cells get d = +inf (and cp,
     nrm are left as they were: nothing reads them where d is inf). Written to both (d, cp, nrm) and
@@ -269,7 +269,7 @@ def _surface_points(phi, beside, gbar, abar, h, tol, d, cp, nrm, d2, cp2, nrm2):
                     continue  # flat around a corner crossing: left to the propagation
                 if mean:
                     x = gbar[i, j, k] / h - 1.0
-                    a = abar[i, j, k]
+                    a = abar[i, j, k] if tol > 0.0 else -1.0
                     e = x if a < 0.0 else math.copysign(min(abs(x), 2.0 * max(abs(x) - a, 0.0)), x)
                     dist = abs(p) / h / (1.0 + e)
                 else:
