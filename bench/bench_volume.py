@@ -42,6 +42,10 @@ CONFIGS = {
     "levelset-no-control": {"surface": "levelset", "volume_gain": 0.0},
     # the particle level set as it was before deep-escaped particles were deleted (pls.PLSParams.drop_*)
     "keep-escaped-no-control": {"volume_gain": 0.0, "pls": {"drop_air": 0.0, "drop_water": 0.0}},
+    # the air particles' deletion depth (default 1.5 radii) moved either way: how finely the surface's own
+    # volume rests on it
+    "air-1.25-no-control": {"volume_gain": 0.0, "pls": {"drop_air": 1.25}},
+    "air-2-no-control": {"volume_gain": 0.0, "pls": {"drop_air": 2.0}},
     "flip": {"surface": "flip"},
     "flip-closed": {"surface": "flip", "open_top": False},
     "flip-no-control": {"surface": "flip", "volume_gain": 0.0},
