@@ -8,11 +8,11 @@ a sphere of radius 0.15 at (0.35, 0.35, 0.35) in the unit box is stretched by
 reaching its thinnest at t = T/2 and returning to the sphere at t = T. We report the volume ratio V/V0
 at t = 1.5 and 3 and the wall time for each surface method (levelset, pls) and advection scheme
 (sl, bfecc) at 64³ and 100³, for the particle level set without its deletion of deep-escaped particles
-(pls-keep, BFECC), for FLIP's particles (flip.py: advected by the field, φ built from them each step;
-their own volume is exact, so what changes is what their surface encloses), and beside them OpenVDB's
-own level set advection of the same test (``vdb_tool -enright``: HJ-WENO5 with TVD-RK2, a narrow-band
-level set tracker), measured with the same volume estimate. Figures are printed as a table and written
-to bench/out/enright.json.
+(pls-keep, BFECC) and with the plain level set's mean slope (pls-mean, BFECC), for FLIP's particles
+(flip.py: advected by the field, φ built from them each step; their own volume is exact, so what
+changes is what their surface encloses), and beside them OpenVDB's own level set advection of the same
+test (``vdb_tool -enright``: HJ-WENO5 with TVD-RK2, a narrow-band level set tracker), measured with
+the same volume estimate. Figures are printed as a table and written to bench/out/enright.json.
 
 Not a test: it takes tens of minutes on two cores.
 ``python -m bench.bench_enright [--res 64 100] [--cfl 2] [--per-cell 16]``: dt = cfl dx / max|u| with
@@ -43,9 +43,11 @@ CENTRE = (0.35, 0.35, 0.35)
 RADIUS = 0.15
 BAND_CELLS = 5.0  # narrow band of the redistanced φ, cells
 OUT = Path(__file__).resolve().parent / "out" / "enright.json"
-# "pls-keep": the particle level set without its deletion of deep-escaped particles (PLSParams.drop_air,
-# drop_water = 0), i.e. Enright 2002's method, beside the solver's default "pls"
-PLS_OPTIONS = {"pls": {}, "pls-keep": {"drop_air": 0.0, "drop_water": 0.0}}
+# beside the solver's default "pls": "pls-keep" without its deletion of deep-escaped particles
+# (PLSParams.drop_air, drop_water = 0), i.e. Enright 2002's method; "pls-mean" redistanced with the plain
+# level set's mean slope (PLSParams.slope_reach)
+PLS_OPTIONS = {"pls": {}, "pls-keep": {"drop_air": 0.0, "drop_water": 0.0},
+               "pls-mean": {"slope_reach": SLOPE_REACH}}
 
 
 def enright_mac(n: int, t: float = 0.0):
@@ -208,8 +210,9 @@ def main(argv=None) -> list[dict]:
             for scheme in ("sl", "bfecc"):
                 rows.append(run_ours(n, surface, scheme, args.cfl, args.per_cell))
                 print_table(rows[-1:])
-        rows.append(run_ours(n, "pls-keep", "bfecc", args.cfl, args.per_cell))
-        print_table(rows[-1:])
+        for variant in ("pls-keep", "pls-mean"):
+            rows.append(run_ours(n, variant, "bfecc", args.cfl, args.per_cell))
+            print_table(rows[-1:])
         rows.append(run_flip(n, args.cfl))
         print_table(rows[-1:])
         if exe is not None:

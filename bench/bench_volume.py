@@ -46,6 +46,8 @@ CONFIGS = {
     # volume rests on it
     "air-1.25-no-control": {"volume_gain": 0.0, "pls": {"drop_air": 1.25}},
     "air-2-no-control": {"volume_gain": 0.0, "pls": {"drop_air": 2.0}},
+    # the particle level set redistanced with the plain level set's mean slope (PLSParams.slope_reach)
+    "mean-slope-no-control": {"volume_gain": 0.0, "pls": {"slope_reach": 2}},
     "flip": {"surface": "flip"},
     "flip-closed": {"surface": "flip", "open_top": False},
     "flip-no-control": {"surface": "flip", "volume_gain": 0.0},

@@ -12,7 +12,10 @@ rebuilds φ on the 8 cell centres around it through
     φ  = φ+ if |φ+| <= |φ-| else φ-.
 A substep is (Enright 2002, "time integration" and "error correction"; the solver does the first two):
 advect φ, advect the particles, correct φ, redistance, correct again, adjust the radii, and every few
-substeps reseed.
+substeps reseed. The redistance rescales each surface cell by its own slope, or with ``slope_reach`` > 0 by
+the mean slope of the surface cells within that many cells (the plain level set's rule,
+redistancing.SLOPE_REACH): each cell's own slope thickens a feature a cell or two thick, a water sheet
+(Enright's test) as well as an air slot (Zalesak's).
 
 Randomness: every seeding event k draws from ``PCG64(SeedSequence([*key, k]))`` where ``key`` is two
 64-bit integers fixed at construction (taken from the given Generator or seed integers). The state is
@@ -48,12 +51,15 @@ class PLSParams:
     # deleted (0: kept), air particles (s_p = +1) and water particles (s_p = -1): see ParticleLevelSet.correct
     drop_air: float = 1.5
     drop_water: float = 2.5
+    slope_reach: int = 0  # cells: the redistance's mean slope inside correct(); 0: each cell's own
 
     def __post_init__(self):
         if not (0.0 < self.r_min <= self.r_max < self.band):
             raise ValueError("PLS radii need 0 < r_min <= r_max < band")
         if self.per_cell < 1 or self.reseed_every < 0 or self.attract_iterations < 0:
             raise ValueError("PLS per_cell must be >= 1, reseed_every and attract_iterations >= 0")
+        if self.slope_reach < 0:
+            raise ValueError("PLS slope_reach must be >= 0")
         if self.drop_air < 0 or self.drop_water < 0:
             raise ValueError("PLS drop_air and drop_water must be >= 0")
 
@@ -517,7 +523,8 @@ class ParticleLevelSet:
                 self._drop_deep(self.phi_at(phi, self.positions))
             return phi
         width = self.params.redistance_width * self.dx or None
-        phi = redistance(phi, self.dx, width=width, out=phi)  # in place: phi is ours or the caller's to overwrite
+        phi = redistance(phi, self.dx, width=width, out=phi,  # in place: phi is ours or the caller's to overwrite
+                         slope_reach=int(self.params.slope_reach))
         if probe is not None:
             probe("redistance", phi)
         phi = self._fold_in(phi, self.escaped(phi))
@@ -606,6 +613,8 @@ class ParticleLevelSet:
             raise ValueError(f"particle level set state missing {sorted(missing)}")
         fields = list(asdict(PLSParams()))
         values = np.asarray(d["params"], dtype=np.float64)
+        if len(values) == len(fields) - 1:  # written before slope_reach: each cell's own slope
+            values = np.append(values, 0.0)
         if len(values) != len(fields):
             raise ValueError(f"particle level set params have {len(values)} entries, expected {len(fields)}")
         kw = {f: (int(v) if isinstance(getattr(PLSParams(), f), int) else float(v)) for f, v in zip(fields, values)}

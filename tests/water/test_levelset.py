@@ -320,8 +320,9 @@ def test_initial_phi_of_a_union_with_no_surface_inside_the_grid_stays_finite():
     pytest.param(0, marks=pytest.mark.xfail(strict=True, reason=(
         "open: the particle level set's rule, each surface cell rescaled by its own slope, moves the crossings "
         "of a sheet one or two cells thick into the air (+33 % here; +46 % of V0 over Enright's test at 64³). "
-        "The plain level set's mean slope gives +0.2 %, but on the particle level set it loses 9.7 % of the "
-        "5 mm dam break without the volume control, which this inflation now offsets"))),
+        "The plain level set's mean slope gives +0.2 %; on the particle level set (PLSParams.slope_reach) it "
+        "takes Enright's test at 100³ from 1.040 to 0.981 V0 but at 64³ from 1.001 to 0.845, and Zalesak's "
+        "slot (tests/water/test_pls.py) from 97 to 109 misclassified cells"))),
     SLOPE_REACH])
 def test_redistancing_a_stretched_sheet_does_not_move_its_surface(slope_reach):
     """Enright's deformation field (bench/bench_enright.py) stretches a sphere of radius 0.15 into a

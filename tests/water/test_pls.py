@@ -154,6 +154,32 @@ def test_checkpoint_round_trip_is_bit_identical_and_resumes_identically():
         ParticleLevelSet.from_arrays({k: a for k, a in state.items() if k != "radii"})
 
 
+def test_the_redistance_inside_correct_takes_the_slope_rule_of_its_params():
+    """With no particle escaped, correct() is the redistance alone: each cell's own slope by default, the
+    mean slope of the cells within PLSParams.slope_reach when set (a φ whose slope varies: they differ)."""
+    phi, dx = sphere_phi()
+    x = np.arange(phi.shape[0])[:, None, None] / phi.shape[0]
+    stretched = phi * (1.0 + 0.8 * x)  # the same zero set, so every particle stays on its own side
+    out = {}
+    for reach in (0, 2):
+        pls = ParticleLevelSet.seeded(phi, O, dx, 3, PLSParams(per_cell=4, redistance_width=5, slope_reach=reach))
+        got = pls.correct(stretched.copy())
+        assert pls.last_escaped == 0
+        np.testing.assert_array_equal(got, redistance(stretched, dx, width=5 * dx, slope_reach=reach))
+        out[reach] = got
+    assert not np.array_equal(out[0], out[2])
+
+
+def test_a_checkpoint_written_before_slope_reach_loads_with_each_cells_own_slope():
+    phi, dx = sphere_phi()
+    state = ParticleLevelSet.seeded(phi, O, dx, 3, PLSParams(per_cell=4, slope_reach=2)).to_arrays()
+    assert ParticleLevelSet.from_arrays(state).params.slope_reach == 2
+    older = dict(state, params=state["params"][:-1])  # the params as they were written before the key
+    assert ParticleLevelSet.from_arrays(older).params == PLSParams(per_cell=4)
+    with pytest.raises(ValueError):
+        ParticleLevelSet.from_arrays(dict(state, params=state["params"][:-2]))
+
+
 def test_correcting_in_place_gives_the_same_bits_and_leaves_phi_alone_without_it():
     n = 20
     dx = 1.0 / n
