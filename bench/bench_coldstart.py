@@ -4,7 +4,8 @@
 Each run is ``bubblebatch simulate SHOT --frames 1:2`` as a fresh process on an empty cache folder
 (``NUMBA_CACHE_DIR``), timed from its start to its end: ``serial`` with ``BUBBLEBATCH_WARMUP=off`` (each
 kernel compiled when first called), ``ahead`` with the default (the shot's recorded kernels compiled in
-as many processes as cores first), then ``warm``: the same command again on the cache ``ahead`` filled.
+as many processes as cores first, the bubbles' once the first bubbles come), then ``warm``: the same
+command again on the cache ``ahead`` filled.
 Goals (issue 18): cold ≤ 60 s, warm ≤ 3 s. Medians of ``--repeat`` runs (default 1: a cold run costs a
 minute or more); results go to ``bench/out/coldstart.json``.
 """

@@ -14,7 +14,10 @@ Numba's cache names an entry's data file by its position in the kernel's index, 
 save different argument types of one kernel at once can pair one's index with the other's code. A
 kernel compiled inside several entries with different types therefore keeps all those entries in one
 group. An entry missing from the manifest, or a group that fails, is compiled by the run as before.
-``BUBBLEBATCH_WARMUP=off`` turns the step off.
+A run whose state starts without air particles leaves the bubbles' kernels (their stage, the control
+terms and their exports: BUBBLE_KERNELS) out of that step, and compiles them the same way when its first
+particles come (the bubble stage's ``on_first_particles``): a dam break's first frames emit no bubble
+yet. ``BUBBLEBATCH_WARMUP=off`` turns the step off.
 """
 
 from __future__ import annotations
@@ -244,7 +247,7 @@ def warm(entries: list[dict], workers: int, min_seconds: float = MIN_SECONDS) ->
         return 0, 0.0
     t0 = time.perf_counter()
     parts = groups(todo, min(workers, MAX_PROCESSES, max(1, int(seconds / SECONDS_PER_PROCESS))))
-    log.info("compiling %d kernels in %d processes ahead of the run (Numba's cache lacks them)",
+    log.info("compiling %d kernels in %d processes before they are called (Numba's cache lacks them)",
              len(todo), len(parts))
     with tempfile.TemporaryDirectory(prefix="bubblebatch-warmup-") as tmp:
         procs = []
@@ -262,16 +265,28 @@ def warm(entries: list[dict], workers: int, min_seconds: float = MIN_SECONDS) ->
     return len(todo), time.perf_counter() - t0
 
 
-def warm_for_shot(cfg: dict, plan, workers: int | None = None) -> tuple[int, float]:
+# The modules whose kernels only air particles call (a run without them calls at most a few small ones)
+BUBBLE_KERNELS = ("bubblebatch.bubbles.", "bubblebatch.control.", "bubblebatch.export.")
+
+
+def is_bubble_kernel(entry: dict) -> bool:
+    return entry["kernel"].startswith(BUBBLE_KERNELS)
+
+
+def warm_for_shot(cfg: dict, plan, workers: int | None = None, bubbles: bool | None = None) -> tuple[int, float]:
     """Compile ahead what ``cfg``'s ``plan`` needs and the cache lacks, in as many processes as Numba has
-    threads (none with one thread, or with ``BUBBLEBATCH_WARMUP=off``)."""
+    threads (none with one thread, or with ``BUBBLEBATCH_WARMUP=off``); ``bubbles`` False leaves the
+    bubbles' kernels out, True takes only them (None: all)."""
     if not enabled():
         return 0, 0.0
     if workers is None:
         import numba
 
         workers = numba.get_num_threads()
-    return warm_for_variants([cfg], [plan], workers)
+    entries = needed(load_manifest(), shot_features(cfg, plan))
+    if bubbles is not None:
+        entries = [e for e in entries if is_bubble_kernel(e) == bubbles]
+    return warm(entries, workers)
 
 
 if __name__ == "__main__":

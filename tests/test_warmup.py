@@ -151,3 +151,53 @@ def test_a_wedge_compiles_each_kernel_of_its_variants_once(monkeypatch):
     m = warmup.load_manifest()
     want = {(e["kernel"], json.dumps(e["signature"])) for c in (demo[0], dam) for e in warmup.needed(m, features(c))}
     assert len(keys) == len(set(keys)) and set(keys) == want
+
+
+def test_without_bubbles_yet_the_bubbles_kernels_are_left_out_and_taken_alone_later(monkeypatch):
+    seen = []
+    monkeypatch.setenv("BUBBLEBATCH_WARMUP", "on")
+    monkeypatch.setattr(warmup, "warm", lambda entries, workers: seen.append(entries) or (0, 0.0))
+    cfg = load_shot(ROOT / "shots" / "dam_break.toml", []).cfg
+    plan = stage_plan(cfg)
+    for bubbles in (False, True, None):
+        warmup.warm_for_shot(cfg, plan, 2, bubbles=bubbles)
+    water, bubbles, every = ({(e["kernel"], json.dumps(e["signature"])) for e in s} for s in seen)
+    assert water and bubbles and water | bubbles == every and not water & bubbles
+    assert all(warmup.is_bubble_kernel(e) for e in seen[1]) and not any(warmup.is_bubble_kernel(e) for e in seen[0])
+    assert any(k.startswith("bubblebatch.water.") for k, _ in water)
+
+
+def test_the_bubble_stage_calls_its_first_particles_hook_once_before_their_first_forces():
+    from bubblebatch.model.particles import AirParticles
+    from bubblebatch.model.state import Clock, SimState
+    from bubblebatch.model.water_field import StillWater
+    from bubblebatch.shot.load import parse_shot_text
+    from bubblebatch.sim.plan import bubble_stage
+
+    from .conftest import packed_bubbles
+
+    cfg = parse_shot_text("[domain]\nmin = [-0.1, 0.0, -0.1]\nmax = [0.1, 0.2, 0.1]\nvoxel_size = 0.01\n",
+                          Path("/tmp/t.toml")).cfg
+    stage = bubble_stage(cfg, StillWater(1, 0.19, []))
+    calls = []
+    stage.on_first_particles = lambda: calls.append(len(state.particles))
+    state = SimState(Clock(0, 0.0), AirParticles())
+    stage.prepare(state)
+    assert calls == []
+    state = packed_bubbles(cfg, [[0.0, 0.1, 0.0]], [4.0])
+    stage.prepare(state)
+    stage.prepare(state)
+    assert calls == [len(state.particles)] and stage.on_first_particles is None
+
+
+def test_a_run_from_a_state_without_air_particles_warms_the_bubbles_as_they_come(tiny_shot, tmp_path, monkeypatch):
+    from bubblebatch.sim.session import start_run
+
+    seen = []
+    monkeypatch.setenv("BUBBLEBATCH_WARMUP", "on")
+    monkeypatch.setattr(warmup, "warm", lambda entries, workers: seen.append(entries) or (0, 0.0))
+    shot = load_shot(tiny_shot, ["shot.frame_end=3", f"output.dir=\"{tmp_path / 'run'}\""])
+    start_run(shot, overwrite=False)
+    assert len(seen) == 2  # the rest ahead, then the bubbles' when the emitter's first came
+    assert not any(warmup.is_bubble_kernel(e) for e in seen[0])
+    assert seen[1] and all(warmup.is_bubble_kernel(e) for e in seen[1])

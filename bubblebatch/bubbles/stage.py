@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,6 +93,8 @@ class BubbleStage:
         self._frame = _FrameCounters()
         self.bubble_count = 0
         self._nbrs = neighbours.NeighbourList()  # candidates kept over substeps; rebuilt identically on resume
+        # called once, before the first forces on air particles (the run compiles their kernels then)
+        self.on_first_particles: Callable[[], None] | None = None
         self.pressure_step = None
         if self.b["pressure"] == "implicit":
             from .implicit_pressure import ImplicitPressureStep  # compiled only for a shot that uses it
@@ -104,6 +107,9 @@ class BubbleStage:
         t = state.clock.time if t is None else t
         p = state.particles
         n = len(p)
+        if n and self.on_first_particles is not None:
+            hook, self.on_first_particles = self.on_first_particles, None
+            hook()
         t0 = time.perf_counter()
         fc = self._frame
         support = SUPPORT_PER_RADIUS * p.radius

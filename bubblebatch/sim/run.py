@@ -101,7 +101,10 @@ class Simulation:
         self.run_dir = Path(run_dir)
         self.plan = stage_plan(self.cfg)
         self.guard = SubstepGuard(self.cfg["solver"], self.cfg["bubbles"]["min_particles"])
-        warm_for_shot(self.cfg, self.plan)  # kernels Numba's cache lacks, compiled in parallel processes
+        # kernels Numba's cache lacks, compiled in parallel processes; without air particles yet, the
+        # bubbles' wait for the first (the bubble stage's on_first_particles)
+        self._bubbles_unwarmed = len(state.particles) == 0
+        warm_for_shot(self.cfg, self.plan, bubbles=False if self._bubbles_unwarmed else None)
         self._build(state)
         self.good = good if good is not None else self._snapshot()  # the last good frame, kept in memory
         self.progress = progress or Progress(enabled=False)
@@ -117,6 +120,14 @@ class Simulation:
         for s in self.stages:
             if isinstance(s, Subcycles):
                 s.control = self.guard
+            if self._bubbles_unwarmed and hasattr(s, "on_first_particles"):
+                s.on_first_particles = self._warm_bubbles
+
+    def _warm_bubbles(self) -> None:
+        """The bubbles' kernels, compiled ahead as the first air particles come."""
+        if self._bubbles_unwarmed:
+            self._bubbles_unwarmed = False
+            warm_for_shot(self.cfg, self.plan, bubbles=True)
 
     def _snapshot(self) -> SimState:
         """A copy of the state, the stages' own arrays synced into it. Those fresh copies are shared by the
