@@ -14,10 +14,10 @@ Numba's cache names an entry's data file by its position in the kernel's index, 
 save different argument types of one kernel at once can pair one's index with the other's code. A
 kernel compiled inside several entries with different types therefore keeps all those entries in one
 group. An entry missing from the manifest, or a group that fails, is compiled by the run as before.
-A run whose state starts without air particles leaves the bubbles' kernels (their stage, the control
-terms and their exports: BUBBLE_KERNELS) out of that step, and compiles them the same way when its first
-particles come (the bubble stage's ``on_first_particles``): a dam break's first frames emit no bubble
-yet. ``BUBBLEBATCH_WARMUP=off`` turns the step off.
+A run of the water whose state starts without air particles leaves the bubbles' kernels (their stage,
+the control terms and their exports: BUBBLE_KERNELS) out of that step, and compiles them the same way
+when its first particles come (the bubble stage's ``on_first_particles``): a dam break's first frame
+emits no bubble yet. A shot of bubbles alone compiles them all first, since nothing else runs. ``BUBBLEBATCH_WARMUP=off`` turns the step off.
 """
 
 from __future__ import annotations

@@ -190,14 +190,20 @@ def test_the_bubble_stage_calls_its_first_particles_hook_once_before_their_first
     assert calls == [len(state.particles)] and stage.on_first_particles is None
 
 
-def test_a_run_from_a_state_without_air_particles_warms_the_bubbles_as_they_come(tiny_shot, tmp_path, monkeypatch):
+def test_a_water_run_without_air_particles_yet_warms_the_bubbles_as_they_come(tiny_shot, tmp_path, monkeypatch):
     from bubblebatch.sim.session import start_run
+
+    from .conftest import write_shot
+    from .test_resume_bitwise import WATER_SHOT
 
     seen = []
     monkeypatch.setenv("BUBBLEBATCH_WARMUP", "on")
     monkeypatch.setattr(warmup, "warm", lambda entries, workers: seen.append(entries) or (0, 0.0))
-    shot = load_shot(tiny_shot, ["shot.frame_end=3", f"output.dir=\"{tmp_path / 'run'}\""])
-    start_run(shot, overwrite=False)
-    assert len(seen) == 2  # the rest ahead, then the bubbles' when the emitter's first came
-    assert not any(warmup.is_bubble_kernel(e) for e in seen[0])
+    wet = write_shot(tmp_path, WATER_SHOT, "wet.toml")
+    start_run(load_shot(wet, ["shot.frame_end=3", f"output.dir=\"{tmp_path / 'wet'}\""]), overwrite=False)
+    assert len(seen) == 2  # the water's ahead, then the bubbles' when the emitter's first came
+    assert seen[0] and not any(warmup.is_bubble_kernel(e) for e in seen[0])
     assert seen[1] and all(warmup.is_bubble_kernel(e) for e in seen[1])
+    seen.clear()  # bubbles alone: all of them first, since nothing else runs
+    start_run(load_shot(tiny_shot, ["shot.frame_end=3", f"output.dir=\"{tmp_path / 'dry'}\""]), overwrite=False)
+    assert len(seen) == 1 and any(warmup.is_bubble_kernel(e) for e in seen[0])

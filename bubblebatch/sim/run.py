@@ -101,9 +101,9 @@ class Simulation:
         self.run_dir = Path(run_dir)
         self.plan = stage_plan(self.cfg)
         self.guard = SubstepGuard(self.cfg["solver"], self.cfg["bubbles"]["min_particles"])
-        # kernels Numba's cache lacks, compiled in parallel processes; without air particles yet, the
-        # bubbles' wait for the first (the bubble stage's on_first_particles)
-        self._bubbles_unwarmed = len(state.particles) == 0
+        # kernels Numba's cache lacks, compiled in parallel processes; beside the water, and without air
+        # particles yet, the bubbles' wait for the first (the bubble stage's on_first_particles)
+        self._bubbles_unwarmed = len(state.particles) == 0 and any(e.stage == "water" and e.runs for e in self.plan)
         warm_for_shot(self.cfg, self.plan, bubbles=False if self._bubbles_unwarmed else None)
         self._build(state)
         self.good = good if good is not None else self._snapshot()  # the last good frame, kept in memory
