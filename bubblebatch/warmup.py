@@ -17,7 +17,8 @@ group. An entry missing from the manifest, or a group that fails, is compiled by
 A run of the water whose state starts without air particles leaves the bubbles' kernels (their stage,
 the control terms and their exports: BUBBLE_KERNELS) out of that step, and compiles them the same way
 when its first particles come (the bubble stage's ``on_first_particles``): a dam break's first frame
-emits no bubble yet. A shot of bubbles alone compiles them all first, since nothing else runs. ``BUBBLEBATCH_WARMUP=off`` turns the step off.
+emits no bubble yet. A shot of bubbles alone compiles them all first, since nothing else runs.
+``BUBBLEBATCH_WARMUP=off`` turns the step off.
 """
 
 from __future__ import annotations
