@@ -57,7 +57,9 @@ def plume_state(n_target: int, cfg: dict, d_mm: float = 6.0) -> SimState:
         next_pid=n, next_bubble=nb)
 
 
-def step_timing(n_target: int, repeats: int = 7, d_mm: float = 6.0) -> dict:
+def step_timing(n_target: int, repeats: int = 7, d_mm: float = 6.0, dt_cap: float | None = 1e-4) -> dict:
+    """Median step and phase times over ``repeats`` steps of min(the stage's own dt, ``dt_cap``) (None: the
+    stage's own, as a run steps), and the neighbour search and kept lists' pass on the first state."""
     cfg = parse_shot_text(TANK, Path("/tmp/bench.toml")).cfg
     state = plume_state(n_target, cfg, d_mm)
     stage = bubble_stage(cfg, StillWater(1, 0.59, []))
@@ -80,13 +82,15 @@ def step_timing(n_target: int, repeats: int = 7, d_mm: float = 6.0) -> dict:
         t0 = time.perf_counter()
         stage.prepare(state)
         dt = stage.max_dt(state)
-        stage.step(state, min(dt, 1e-4))
+        stage.step(state, dt if dt_cap is None else min(dt, dt_cap))
         state.clock.substep += 1
         if k:  # the first step warms caches
             steps.append(time.perf_counter() - t0)
             phases.append(dict(stage._frame.wall))
     med = {name: statistics.median(ph.get(name, 0.0) for ph in phases) for name in phases[0]}
-    return {"particles": len(p), "d_mm": d_mm, "step_ms": 1e3 * statistics.median(steps),
+    cg = stage.pressure_step.frame_stats()["pressure_iterations_mean"] if stage.pressure_step is not None else 0.0
+    return {"particles": len(p), "d_mm": d_mm, "dt_ms": 1e3 * dt, "cg_iterations": cg,
+            "step_ms": 1e3 * statistics.median(steps),
             "neighbours_ms": 1e3 * statistics.median(nb_times),
             "neighbours_kept_ms": 1e3 * statistics.median(kept_times),
             "phases_ms": {k: round(1e3 * v, 3) for k, v in med.items()}}
@@ -144,6 +148,12 @@ def main(argv=None):
               f"{r['neighbours_ms']:7.2f} ms  kept lists {r['neighbours_kept_ms']:6.2f} ms  shape term "
               f"(bubbles.shape = \"wellek\") "
               f"{r['phases_ms'].get('shape', 0):.3f} ms\n      {r['phases_ms']}")
+    # a run steps at the stage's own dt, where the implicit pressure's CG takes more iterations than at 0.1 ms:
+    # the like-for-like figure beside a paper-scale run's substep (bench_paper_scale)
+    r = step_timing(16_000, d_mm=4.0, dt_cap=None)
+    result["step_own_dt"] = r
+    print(f"  {r['particles']:7d} particles of 4 mm at the stage's own dt ({r['dt_ms']:.2f} ms, "
+          f"{r['cg_iterations']:.1f} CG iterations): step {r['step_ms']:8.2f} ms\n      {r['phases_ms']}")
     ref = reference()
     print("\nterminal velocity and aspect ratio vs diameter (calibrated drag, upper surface), beside the reference:"
           "\nthe paper's shape (bubbles.shape = \"paper\") and the Wellek shape matching (\"wellek\", the default)")
