@@ -30,6 +30,7 @@ import math
 
 import numpy as np
 from numba import prange
+from scipy.ndimage import uniform_filter
 
 from bubblebatch.jit import kernel
 
@@ -198,37 +199,16 @@ def _surface_slopes(phi, beside, h, tol, g, allowance):
                     allowance[i, j, k] = _allowance(tol, s2, h)
 
 
-@kernel(parallel=True)
-def _box_sum_along(src, axis, r, out):
-    """out = the sum of ``src`` over the 2r + 1 cells along ``axis`` centred on each cell (those inside
-    the grid), each cell's terms added in the same order whatever the thread count."""
-    nx, ny, nz = src.shape
-    n = src.shape[axis]
-    for i in prange(nx):
-        for j in range(ny):
-            for k in range(nz):
-                m = i if axis == 0 else (j if axis == 1 else k)
-                acc = 0.0
-                for q in range(max(m - r, 0), min(m + r + 1, n)):
-                    if axis == 0:
-                        acc += src[q, j, k]
-                    elif axis == 1:
-                        acc += src[i, q, k]
-                    else:
-                        acc += src[i, j, q]
-                out[i, j, k] = acc
-
-
 def _box_mean_of_positive(g: np.ndarray, r: int) -> np.ndarray:
-    """The mean of the positive values of ``g`` over the (2r + 1)³ cube around each cell (0 where it
-    holds none), by separable sums of the values and of their count."""
-    total, count = np.where(g > 0.0, g, 0.0), (g > 0.0).astype(np.float64)
-    tmp = np.empty_like(total)
-    for axis in range(3):
-        for a in (total, count):
-            _box_sum_along(a, axis, r, tmp)
-            a[...] = tmp
-    return np.divide(total, count, out=np.zeros_like(total), where=count > 0.0)
+    """The mean of the positive values of ``g`` over the (2r + 1)³ cube around each cell (those inside the
+    grid; 0 where it holds none): the cube means of the values and of their count (scipy's separable
+    uniform filter, zeros outside), divided."""
+    size = 2 * r + 1
+    pos = g > 0.0
+    total = uniform_filter(np.where(pos, g, 0.0), size, mode="constant")
+    count = uniform_filter(pos.astype(np.float64), size, mode="constant")
+    # a count's mean is a multiple of 1/size³ (the filter's running sums may leave round-off where it is 0)
+    return np.divide(total, count, out=np.zeros_like(total), where=count > 0.5 / size**3)
 
 
 @kernel(parallel=True)
