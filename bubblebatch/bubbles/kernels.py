@@ -40,18 +40,34 @@ def cubic_dw(r, H):
     return -s * t * t
 
 
+CUBIC_DW = 48.0 / math.pi  # the cubic spline's W' is CUBIC_DW / H^4 times a polynomial in q = r / H
+
+
 @kernel(inline=True)
-def cohesion_shape(r, H):
-    """Akinci et al. (2013) cohesion spline normalised to a peak of 1 at r = H/2.
+def cubic_slopes(q):
+    """W' H^4 / CUBIC_DW and W'' H^5 / CUBIC_DW of the cubic spline at q = r / H (``cubic_dw`` with the
+    division by H left to the caller, and its derivative)."""
+    if q >= 1.0:
+        return 0.0, 0.0
+    if q <= 0.5:
+        return q * (3.0 * q - 2.0), 6.0 * q - 2.0
+    t = 1.0 - q
+    return -t * t, 2.0 * t
+
+
+@kernel(inline=True)
+def cohesion_and_slope(q):
+    """Akinci et al. (2013) cohesion spline C, normalised to a peak of 1 at r = H/2, and dC/dq, at q = r / H.
 
     Positive (attractive) for roughly r > 0.27 H, negative (repulsive) closer in, zero beyond H:
     it pulls a bubble's particles together without letting them clump.
     """
-    q = r / H
     if q >= 1.0:
-        return 0.0
+        return 0.0, 0.0
     t = (1.0 - q) * q
     c = t * t * t
+    d = 64.0 * 3.0 * t * t * (1.0 - 2.0 * q)
     if q <= 0.5:
         c = 2.0 * c - 1.0 / 64.0
-    return 64.0 * c
+        d *= 2.0
+    return 64.0 * c, d

@@ -13,7 +13,7 @@ import numpy as np
 from numba import prange
 
 from ..jit import kernel
-from .kernels import cubic_dw, cubic_w
+from .kernels import CUBIC_DW, cohesion_and_slope, cubic_dw, cubic_slopes, cubic_w
 
 
 @kernel(parallel="auto")
@@ -40,34 +40,6 @@ def cohesion_scale(cohesion, k, rho_rest):
     return cohesion * 2.0 * k * rho_rest * 12.0 / math.pi
 
 
-_DW = 48.0 / math.pi  # the cubic spline's W' is _DW / H^4 times a polynomial in q = r / H
-
-
-@kernel(inline=True)
-def _spline_slopes(q):
-    """The cubic spline's W' H^4 / _DW and W'' H^5 / _DW at q = r / H (bubblebatch.bubbles.kernels.cubic_dw)."""
-    if q >= 1.0:
-        return 0.0, 0.0
-    if q <= 0.5:
-        return q * (3.0 * q - 2.0), 6.0 * q - 2.0
-    t = 1.0 - q
-    return -t * t, 2.0 * t
-
-
-@kernel(inline=True)
-def _cohesion_and_slope(q):
-    """The cohesion spline C (bubblebatch.bubbles.kernels.cohesion_shape) and dC/dq at q = r / H."""
-    if q >= 1.0:
-        return 0.0, 0.0
-    t = (1.0 - q) * q
-    c = t * t * t
-    d = 64.0 * 3.0 * t * t * (1.0 - 2.0 * q)
-    if q <= 0.5:
-        c = 2.0 * c - 1.0 / 64.0
-        d *= 2.0
-    return 64.0 * c, d
-
-
 @kernel(inline=True)
 def pair_terms(r, inv_r, vv, pp, hi, hj, inv_hi, inv_hj, c_scale):
     """One pair of eq. (3) + cohesion at distance r > 0: (phi / r, dphi/dr), with the pair's force on i
@@ -75,18 +47,18 @@ def pair_terms(r, inv_r, vv, pp, hi, hj, inv_hi, inv_hj, c_scale):
     (vv = V_i V_j, pp = P_i + P_j, inv_r = 1/r and inv_h = 1/H given, H_ij the mean support; N/m and N/m).
     Divisions are hoisted: q = r / H as r (1/H), one evaluation where H_i = H_j."""
     qi = r * inv_hi
-    dwi, ddwi = _spline_slopes(qi)
+    dwi, ddwi = cubic_slopes(qi)
     s4 = inv_hi * inv_hi * inv_hi * inv_hi
-    dw = _DW * s4 * dwi
-    ddw = _DW * s4 * inv_hi * ddwi
+    dw = CUBIC_DW * s4 * dwi
+    ddw = CUBIC_DW * s4 * inv_hi * ddwi
     inv_hij = inv_hi
     if hj != hi:
         s4j = inv_hj * inv_hj * inv_hj * inv_hj
-        dwj, ddwj = _spline_slopes(r * inv_hj)
-        dw = 0.5 * (dw + _DW * s4j * dwj)
-        ddw = 0.5 * (ddw + _DW * s4j * inv_hj * ddwj)
+        dwj, ddwj = cubic_slopes(r * inv_hj)
+        dw = 0.5 * (dw + CUBIC_DW * s4j * dwj)
+        ddw = 0.5 * (ddw + CUBIC_DW * s4j * inv_hj * ddwj)
         inv_hij = 2.0 / (hi + hj)
-    c, dc = _cohesion_and_slope(r * inv_hij)
+    c, dc = cohesion_and_slope(r * inv_hij)
     h4inv = inv_hij * inv_hij * inv_hij * inv_hij
     cs = c_scale * vv * h4inv
     return (-vv * pp * dw - cs * c) * inv_r, -vv * pp * ddw - cs * dc * inv_hij
@@ -98,7 +70,7 @@ def pressure_cohesion_force(x, mass, rho, support, offsets, indices, k, cohesion
 
     f_ij = -V_i V_j (P_i + P_j) (grad W(x_ij, H_i) + grad W(x_ij, H_j)) / 2,  P_i = k rho_i, V_i = m_i / rho_i
     cohesion: f_ij = cohesion * 2 k rho_rest (12/pi) V_i V_j / H_ij^4 * C(r_ij, H_ij) * (x_j - x_i) / r_ij,
-    with C the Akinci (2013) spline (bubblebatch.bubbles.kernels.cohesion_shape) and H_ij the mean support.
+    with C the Akinci (2013) spline (bubblebatch.bubbles.kernels.cohesion_and_slope) and H_ij the mean support.
     The cohesion scale matches the pressure term of a pair at rest spacing, so `cohesion` is dimensionless.
     """
     n = x.shape[0]
