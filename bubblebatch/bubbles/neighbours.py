@@ -177,8 +177,9 @@ def _within(x, support, cand_offsets, cand_indices, mass, kept, counts, rho):
 
 
 @kernel(parallel="auto")
-def _compact(src, starts, counts, offsets, indices):
-    """Row i, the counts[i] entries of ``src`` from starts[i] on, into indices[offsets[i]:offsets[i + 1]]."""
+def _compact(counts, starts, src, offsets, indices):
+    """Row i, the counts[i] entries of ``src`` from starts[i] on, into indices[offsets[i]:offsets[i + 1]]
+    (``counts`` first: a parallel="auto" kernel takes its threads by its first argument's length, the rows)."""
     n = counts.shape[0]
     for i in prange(n):
         o = offsets[i]
@@ -234,7 +235,7 @@ def _candidates(x: np.ndarray, support: np.ndarray, reach: float, capacity: int,
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     indices = np.empty(offsets[-1], np.int64)
-    _compact(buffer.reshape(-1), np.arange(n, dtype=np.int64) * buffer.shape[1], counts, offsets, indices)
+    _compact(counts, np.arange(n, dtype=np.int64) * buffer.shape[1], buffer.reshape(-1), offsets, indices)
     return offsets, indices, None if mass is None else rho
 
 
@@ -249,7 +250,7 @@ def _rows_within(x: np.ndarray, support: np.ndarray, cand_offsets: np.ndarray, c
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     indices = np.empty(offsets[-1], np.int64)
-    _compact(kept, cand_offsets, counts, offsets, indices)
+    _compact(counts, cand_offsets, kept, offsets, indices)
     return Neighbours(offsets, indices, None if mass is None else rho)
 
 
