@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from bubblebatch.water.levelset import water_volume
+from bubblebatch.water.redistancing import SLOPE_REACH
 from bubblebatch.water.solver import WaterSettings, WaterSolver
 
 OUT = Path(__file__).resolve().parent / "out"
@@ -47,7 +48,7 @@ CONFIGS = {
     "air-1.25-no-control": {"volume_gain": 0.0, "pls": {"drop_air": 1.25}},
     "air-2-no-control": {"volume_gain": 0.0, "pls": {"drop_air": 2.0}},
     # the particle level set redistanced with the plain level set's mean slope (PLSParams.slope_reach)
-    "mean-slope-no-control": {"volume_gain": 0.0, "pls": {"slope_reach": 2}},
+    "mean-slope-no-control": {"volume_gain": 0.0, "pls": {"slope_reach": SLOPE_REACH}},
     "flip": {"surface": "flip"},
     "flip-closed": {"surface": "flip", "open_top": False},
     "flip-no-control": {"surface": "flip", "volume_gain": 0.0},
